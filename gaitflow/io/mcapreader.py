@@ -24,7 +24,6 @@ import json
 import mmap
 import os
 import struct
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from mcap.records import Attachment, Channel, Metadata, Schema
 
 from ..errors import GaitflowError, InputError
 from ..types import StreamInfo
+from .checksum import crc32
 from .codec import (MESSAGE_ENCODING, SCHEMA_NAME, decode_block, decode_fast, info_from_metadata,
                     is_gaitflow_channel)
 from .codec import ChannelCodec
@@ -334,7 +334,7 @@ class McapFile:
                 raise ValueError(f"unknown compression {compression!r}")
             if len(raw) != usize:
                 raise ValueError(f"it holds {len(raw)} bytes, its header says {usize}")
-            if crc and zlib.crc32(raw) != crc:
+            if crc and crc32(raw) != crc:
                 raise ValueError("CRC-32 mismatch")
         except (ValueError, struct.error, UnicodeDecodeError, zstandard.ZstdError) as exc:
             raise InputError(f"the data chunk at byte offset {offset} is corrupt "

@@ -34,7 +34,6 @@ import ctypes
 import os
 import struct
 import sys
-import zlib
 from typing import IO, Any, Sequence
 
 import numpy as np
@@ -44,6 +43,8 @@ from mcap.opcode import Opcode
 from mcap.records import (Attachment, AttachmentIndex, Channel, ChunkIndex, DataEnd, Footer,
                           Header, MessageIndex, Metadata, MetadataIndex, Schema, Statistics,
                           SummaryOffset)
+
+from .checksum import crc32
 
 try:
     from mcap.writer import LIBRARY_IDENTIFIER as _MCAP_LIB
@@ -236,7 +237,7 @@ class McapWriter:
         if p != end:
             raise ValueError(f"message parts hold {p - pos - 31} bytes, not {size}")
         if self._crc:  # while the message is still in cache: one pass less over memory
-            self._c_crc = zlib.crc32(mv[pos:end], self._c_crc)
+            self._c_crc = crc32(mv[pos:end], self._c_crc)
         self._size = end
         self._c_count += 1
         if end >= self._chunk_size:
@@ -309,7 +310,7 @@ class McapWriter:
             self._bulk.setdefault(channel_id, []).append(
                 (len(idx), t, pos + np.arange(k, dtype=np.int64) * rec_len))
             if self._crc:
-                self._c_crc = zlib.crc32(self._mv[pos:end], self._c_crc)
+                self._c_crc = crc32(self._mv[pos:end], self._c_crc)
             self._size = end
             self._c_count += k
             i += k
@@ -452,8 +453,8 @@ class McapWriter:
             g.write(rb)
         summary = rb.end()
         # footer CRC covers the summary section and the footer fields before the CRC
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start,
+        crc = crc32(summary)
+        crc = crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start,
                                      offsets_start), crc)
         self._write(summary)
         self._write_record(Footer(summary_start=summary_start,
