@@ -48,6 +48,30 @@ def _mean_norm_window(x, c0, lo, hi):  # pragma: no cover - compiled
     return s / (hi - lo)
 
 
+@njit(cache=True, inline="always")
+def _window_sum(a, lo, hi):  # pragma: no cover - compiled
+    """Sum of ``a[lo:hi]`` in a fixed order that depends only on the window's contents (four
+    interleaved partial sums, then the remainder), so it is the same for a given window
+    wherever the block boundaries fall, and four times shorter a dependency chain than a
+    plain running sum."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    s3 = 0.0
+    k = lo
+    while k + 4 <= hi:
+        s0 += a[k]
+        s1 += a[k + 1]
+        s2 += a[k + 2]
+        s3 += a[k + 3]
+        k += 4
+    r = 0.0
+    while k < hi:
+        r += a[k]
+        k += 1
+    return ((s0 + s1) + (s2 + s3)) + r
+
+
 @njit(cache=True)
 def decide_threshold(x, i0, i1, h, g, acc_thr, gyr_thr, use_max, out):  # pragma: no cover
     """The acceleration-magnitude rule of the seed paper, windowed.
@@ -57,34 +81,44 @@ def decide_threshold(x, i0, i1, h, g, acc_thr, gyr_thr, use_max, out):  # pragma
     ``e_a = | |acc| - g |`` and ``e_g = |gyr|``; the window combines them by their mean
     (``use_max`` false) or their maximum (``use_max`` true: every sample of the window must
     pass).  Still if ``E_a < acc_thr`` and ``E_g < gyr_thr``.
+
+    The per-sample values are computed once per call (two square roots per row, not per row
+    and window position) and each window is then summed directly in row order, so a window's
+    value does not depend on where the block boundaries fall.
     """
     n = x.shape[0]
+    if i1 <= i0:
+        return
+    r0 = max(0, i0 - h)
+    r1 = min(n, i1 + h)
+    ea_k = np.empty(r1 - r0)
+    eg_k = np.empty(r1 - r0)
+    for k in range(r0, r1):
+        ax = x[k, 3]
+        ay = x[k, 4]
+        az = x[k, 5]
+        gx = x[k, 0]
+        gy = x[k, 1]
+        gz = x[k, 2]
+        ea_k[k - r0] = abs(np.sqrt(ax * ax + ay * ay + az * az) - g)
+        eg_k[k - r0] = np.sqrt(gx * gx + gy * gy + gz * gz)
     for i in range(i0, i1):
-        lo = max(0, i - h)
-        hi = min(n, i + h + 1)
+        lo = max(0, i - h) - r0
+        hi = min(n, i + h + 1) - r0
         ea = 0.0
         eg = 0.0
-        for k in range(lo, hi):
-            gx = x[k, 0]
-            gy = x[k, 1]
-            gz = x[k, 2]
-            ax = x[k, 3]
-            ay = x[k, 4]
-            az = x[k, 5]
-            da = abs(np.sqrt(ax * ax + ay * ay + az * az) - g)
-            dg = np.sqrt(gx * gx + gy * gy + gz * gz)
-            if use_max:
+        if use_max:
+            for k in range(lo, hi):
+                da = ea_k[k]
+                dg = eg_k[k]
                 # NaN must fail the test: keep it (max with NaN would drop it)
                 if not (da <= ea):
                     ea = da
                 if not (dg <= eg):
                     eg = dg
-            else:
-                ea += da
-                eg += dg
-        if not use_max:
-            ea /= hi - lo
-            eg /= hi - lo
+        else:
+            ea = _window_sum(ea_k, lo, hi) / (hi - lo)
+            eg = _window_sum(eg_k, lo, hi) / (hi - lo)
         out[i - i0] = 1 if (ea < acc_thr and eg < gyr_thr) else 0
 
 
@@ -133,15 +167,20 @@ def decide_shoe(x, i0, i1, h, g, inv_var_a, inv_var_g, gamma, out):  # pragma: n
 @njit(cache=True)
 def decide_ared(x, i0, i1, h, gamma, out):  # pragma: no cover - compiled
     """Angular rate energy detector (Skog et al. 2010, eq. (13) with sigma_g = 1):
-    ``T = 1/W sum_k |w_k|^2`` [rad^2/s^2]; still if ``T < gamma``."""
+    ``T = 1/W sum_k |w_k|^2`` [rad^2/s^2]; still if ``T < gamma``.  ``|w_k|^2`` is computed
+    once per row, each window summed in row order (block-boundary independent)."""
     n = x.shape[0]
+    if i1 <= i0:
+        return
+    r0 = max(0, i0 - h)
+    r1 = min(n, i1 + h)
+    w2 = np.empty(r1 - r0)
+    for k in range(r0, r1):
+        w2[k - r0] = x[k, 0] * x[k, 0] + x[k, 1] * x[k, 1] + x[k, 2] * x[k, 2]
     for i in range(i0, i1):
-        lo = max(0, i - h)
-        hi = min(n, i + h + 1)
-        t = 0.0
-        for k in range(lo, hi):
-            t += x[k, 0] * x[k, 0] + x[k, 1] * x[k, 1] + x[k, 2] * x[k, 2]
-        t /= hi - lo
+        lo = max(0, i - h) - r0
+        hi = min(n, i + h + 1) - r0
+        t = _window_sum(w2, lo, hi) / (hi - lo)
         out[i - i0] = 1 if t < gamma else 0
 
 
