@@ -212,6 +212,101 @@ def test_round_trip_through_each_compression_and_the_mcap_library(tmp_path, comp
         assert np.concatenate(seen[t]).tobytes() == blk.values.tobytes()
 
 
+def test_float32_storage_halves_sampled_streams_and_reads_back_as_float64(tmp_path):
+    """precision="float32": eligible (sampled, no time field) float64 streams are stored as
+    float32 and widened exactly on reading; tables and flags are untouched."""
+    from mcap.reader import make_reader
+
+    rng = np.random.default_rng(3)
+    n = 3000
+    sk = BUILTIN_TYPES["skeleton/v1"]
+    streams = {
+        "/o": (StreamInfo(ORIENTATION, RATE), block_from_rate(rng.standard_normal((n, 4)), RATE)),
+        "/sk": (StreamInfo(sk, RATE), block_from_rate(1e3 * rng.standard_normal((n, 24)), RATE)),
+        "/st": (StreamInfo(BUILTIN_TYPES["stance/v1"], RATE),
+                block_from_rate(rng.integers(0, 2, (n, 1)).astype(np.uint8), RATE)),
+        "/strides": (StreamInfo(BUILTIN_TYPES["strides/v1"]),
+                     Block(np.arange(50, dtype=np.int64) * 10**9,
+                           3600.0 + rng.standard_normal((50, 14)))),
+    }
+    exact, small = tmp_path / "f64.mcap", tmp_path / "f32.mcap"
+    write_in_pieces(exact, streams)
+    write_in_pieces(small, streams, precision="float32")
+    assert small.stat().st_size < 0.7 * exact.stat().st_size
+    rec = read_recording(small)
+    for t, (info, blk) in streams.items():
+        got_info, got = rec.streams[t]
+        assert got_info.type == info.type and got.values.dtype == blk.values.dtype
+        assert np.array_equal(got.t_ns, blk.t_ns)
+        if t in ("/o", "/sk"):
+            want = blk.values.astype(np.float32).astype(np.float64)
+            assert got.values.tobytes() == want.tobytes()
+            assert np.max(np.abs(got.values - blk.values) / np.abs(blk.values)) < 6e-8
+        else:  # flags and the stride table (times in s) stay exact
+            assert got.values.tobytes() == blk.values.tobytes()
+    streamed = {}
+    for t, b in iter_blocks(small):
+        streamed.setdefault(t, []).append(b)
+    for t in streams:
+        assert_blocks_identical(concat(streamed[t]), rec.streams[t][1])
+    # what a third-party reader sees: the channel says so, every message says "<f4"
+    with open(small, "rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        for _, channel, message in reader.iter_messages():
+            msg = codec.SampleBlock.FromString(message.data)
+            stored = channel.metadata.get(codec.STORAGE_KEY)
+            assert msg.dtype == (stored or channel.metadata["gaitflow.dtype"])
+            assert (stored == "<f4") == (channel.topic in ("/o", "/sk"))
+    assert "stored as float32" in subprocess.run(
+        [sys.executable, "-m", "gaitflow", "info", str(small)], capture_output=True,
+        text=True).stdout
+
+
+def test_float32_storage_refuses_values_it_cannot_hold(tmp_path):
+    path = tmp_path / "big.mcap"
+    w = RecordingWriter(path, recording={}, precision="float32")
+    w.add_stream("/pos", StreamInfo(POSITION, RATE))
+    v = np.zeros((10, 6))
+    v[3, 1] = 1e39  # finite, beyond float32: would silently become inf
+    v[4, 2] = np.inf  # infinities and NaN are stored as they are
+    with pytest.raises(GaitflowError, match=r"/pos.*1e\+39.*float32") as exc:
+        w.write("/pos", block_from_rate(v, RATE))
+    assert "precision: float64" in str(exc.value)
+    w.close(ok=False)
+    assert not path.exists()
+    v[3, 1] = 0.0
+    w = RecordingWriter(path, recording={}, precision="float32")
+    w.add_stream("/pos", StreamInfo(POSITION, RATE))
+    w.write("/pos", block_from_rate(v, RATE))
+    w.close()
+    got = read_recording(path).streams["/pos"][1].values
+    assert np.isposinf(got[4, 2]) and np.array_equal(got[np.isfinite(got)], v[np.isfinite(v)])
+    with pytest.raises(GaitflowError, match="precision"):
+        RecordingWriter(tmp_path / "x.mcap", recording={}, precision="float16")
+    with pytest.raises(GaitflowError, match="cannot be stored as <f4"):
+        codec.ChannelCodec("/strides", BUILTIN_TYPES["strides/v1"], "<f4")
+
+
+def test_a_bad_storage_dtype_in_a_file_is_explained(tmp_path):
+    path = tmp_path / "bad.mcap"
+    w = RecordingWriter(path, recording={})
+    w.add_stream("/o", StreamInfo(ORIENTATION, RATE))
+    w.write("/o", block_from_rate(np.ones((5, 4)), RATE))
+    w.close()
+    data = path.read_bytes()
+    key = codec.STORAGE_KEY.encode()
+    assert key not in data
+    # rewrite the channel with a storage key naming an impossible dtype, through the writer
+    w = RecordingWriter(path, recording={})
+    meta = codec.info_to_metadata(StreamInfo(ORIENTATION, RATE), "/o", "<i2")
+    w.mcap.register_channel(topic="/o", message_encoding=codec.MESSAGE_ENCODING,
+                            schema_id=w._schema_id, metadata=meta)
+    w.close()
+    with pytest.raises(InputError, match=r"/o.*storage_dtype.*<i2") as exc:
+        read_recording(path)
+    assert exc.value.file == str(path)
+
+
 def test_custom_type_keeps_its_doc_and_empty_streams_survive(tmp_path):
     st = StreamType("lab.emg/v2", ("ch1", "ch2"), ("V", "V"), dtype="<f4", frame="", doc="EMG")
     info = StreamInfo(st, 1000.0)

@@ -120,6 +120,8 @@ def format_info(s: dict[str, Any]) -> str:
                      f"{_num(c['rate_hz_measured'], '.2f'):>9} {_num(c['start_s']):>9} "
                      f"{_num(c['end_s']):>9} {_num(c['duration_s']):>9}  {seg}")
         frame = f"; frame {c['frame']}" if c["frame"] else ""
+        if c.get("storage_dtype", c["dtype"]) != c["dtype"]:
+            frame += "; stored as float32"
         lines.append(f"      fields: {_fields(c['fields'], c['units'])}{frame}")
         lines.append(f"      made by: {_producer(c['producer'])}")
         if c.get("meta"):

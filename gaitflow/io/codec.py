@@ -35,10 +35,22 @@ Every gaitflow channel carries (string map, constant per channel)
 ``gaitflow.segment``, ``gaitflow.side``, ``gaitflow.meta`` (``StreamInfo.meta`` as JSON, with
 ``producer`` = the stage and parameters that made the stream) and ``gaitflow.layout`` (codec
 version, currently ``"1"``).
+
+Storage precision
+-----------------
+A float64 stream may be *stored* as float32 (the MCAP sink's ``precision: float32``): the
+channel then carries ``gaitflow.storage_dtype = "<f4"`` and every message's ``dtype`` field
+says ``"<f4"``; ``gaitflow.dtype`` stays the stream type's ``"<f8"``, and gaitflow's readers
+return float64 arrays (the float32 values widened exactly).  The rounding is the only change
+(relative 6e-8: 0.06 mm at 1 km, 1e-5 deg of a rotation); a finite value outside the float32
+range is an error, never an infinity.  Only sampled (regular) streams without time-valued
+fields are eligible (:func:`float32_eligible`): stride and event tables keep their float64
+times.
 """
 from __future__ import annotations
 
 __all__ = ["SCHEMA_NAME", "SCHEMA_ENCODING", "MESSAGE_ENCODING", "LAYOUT_VERSION",
+           "STORAGE_KEY", "PRECISIONS", "float32_eligible", "storage_dtype_for",
            "SampleBlock", "FieldMsg", "schema_data", "ChannelCodec", "info_to_metadata",
            "info_from_metadata", "is_gaitflow_channel", "decode_block", "decode_fast",
            "to_jsonable"]
@@ -59,6 +71,11 @@ SCHEMA_NAME = "gaitflow.SampleBlock"
 SCHEMA_ENCODING = "protobuf"
 MESSAGE_ENCODING = "protobuf"
 LAYOUT_VERSION = "1"
+STORAGE_KEY = "gaitflow.storage_dtype"
+"""Channel metadata key of the on-disk dtype when it differs from the stream type's."""
+PRECISIONS = ("float64", "float32")
+"""Storage precisions of float streams (``float64``: exact, the default)."""
+_F32_MAX = float(np.finfo(np.float32).max)
 
 
 def _build_descriptor() -> descriptor_pb2.FileDescriptorProto:
@@ -149,9 +166,32 @@ def _dumps(obj: Any, where: str) -> str:
 
 
 # -- channel metadata ------------------------------------------------------------------------
-def info_to_metadata(info: StreamInfo, topic: str = "") -> dict[str, str]:
-    """Channel metadata (string map) describing ``info`` completely."""
+def float32_eligible(stype: StreamType) -> bool:
+    """True for the streams float32 storage applies to: sampled (regular) float64 streams
+    none of whose fields is a time (unit ``s``), e.g. orientations, positions, the skeleton,
+    joint angles, raw IMU signals."""
+    return (stype.regular and np.dtype(stype.dtype) == np.dtype("<f8")
+            and "s" not in stype.units)
+
+
+def storage_dtype_for(stype: StreamType, precision: str) -> str | None:
+    """The on-disk dtype of a ``stype`` stream written at ``precision`` (one of
+    :data:`PRECISIONS`), or None when it is stored as its declared dtype."""
+    if precision not in PRECISIONS:
+        raise GaitflowError(f"unknown storage precision {precision!r}", field="precision",
+                            fix=f"use one of {', '.join(PRECISIONS)}")
+    if precision == "float32" and float32_eligible(stype):
+        return "<f4"
+    return None
+
+
+def info_to_metadata(info: StreamInfo, topic: str = "", storage: str | None = None
+                     ) -> dict[str, str]:
+    """Channel metadata (string map) describing ``info`` completely; ``storage``: the
+    on-disk dtype when it differs from the type's (see *Storage precision* above)."""
     meta = dict(info.type.to_meta())
+    if storage is not None:
+        meta[STORAGE_KEY] = storage
     meta.update({
         "gaitflow.layout": LAYOUT_VERSION,
         "gaitflow.doc": info.type.doc,
@@ -208,13 +248,23 @@ class ChannelCodec:
     naming the topic.
     """
 
-    def __init__(self, topic: str, stype: StreamType) -> None:
+    def __init__(self, topic: str, stype: StreamType, storage: str | None = None) -> None:
         self.topic = topic
         self.stype = stype
         self.width = stype.width
-        self.dtype = np.dtype(stype.dtype).newbyteorder("<")
-        if self.dtype.byteorder == "=":  # newbyteorder keeps "=" for 1-byte types
-            self.dtype = np.dtype(self.dtype.str)
+        self.value_dtype = _little(np.dtype(stype.dtype))
+        """The dtype of the values in memory (the stream type's)."""
+        self.narrow = False
+        """True when the values are stored as float32 (``storage="<f4"``)."""
+        if storage is not None and np.dtype(storage) != self.value_dtype:
+            if not (np.dtype(storage) == np.dtype("<f4") and float32_eligible(stype)):
+                raise GaitflowError(f"stream {topic}: type {stype.name} ({stype.dtype}) cannot "
+                                    f"be stored as {storage}", field=topic,
+                                    fix="float32 storage applies to sampled float64 streams "
+                                        "without time fields")
+            self.narrow = True
+        self.dtype = np.dtype("<f4") if self.narrow else self.value_dtype
+        """The dtype on disk (in the messages)."""
         head = SampleBlock(dtype=self.dtype.str,
                            fields=[FieldMsg(name=f, unit=u) for f, u in
                                    zip(stype.fields, stype.units)])
@@ -229,13 +279,29 @@ class ChannelCodec:
                 f"stream {self.topic}: block has {v.shape[1] if v.ndim == 2 else '?'} columns "
                 f"but its type {self.stype.name} has {self.width} fields",
                 field=self.topic, fix="the producing stage must output its declared type")
-        if v.dtype != self.dtype:
+        if self.narrow:
+            v = self._narrow(v)
+        elif v.dtype != self.dtype:
             v = self._cast(v)
         v = np.ascontiguousarray(v)
         t = block.t_ns
         if t.dtype != np.dtype("<i8"):
             t = t.astype("<i8")
         return np.ascontiguousarray(t), v
+
+    def _narrow(self, v: np.ndarray) -> np.ndarray:
+        """float32 storage: round to float32; a finite value beyond its range is an error."""
+        if v.dtype.kind not in "fiub":
+            v = self._cast(v)
+        m = float(max(v.max(), -v.min())) if v.size else 0.0
+        if not m <= _F32_MAX:  # NaN or inf somewhere, or a huge value: look closer
+            big = np.isfinite(v) & (np.abs(v) > _F32_MAX)
+            if big.any():
+                raise GaitflowError(
+                    f"stream {self.topic}: value {float(v[big][0])!r} does not fit float32 "
+                    "storage", field=self.topic,
+                    fix="record this run with the MCAP sink's precision: float64")
+        return v.astype("<f4")
 
     def _cast(self, v: np.ndarray) -> np.ndarray:
         """Convert to the declared dtype when that is exact (a safe cast, or integers/flags
@@ -284,6 +350,13 @@ class ChannelCodec:
     def head(self) -> bytes:
         """The serialized constant part (dtype, fields) every message of this stream holds."""
         return self._head
+
+
+def _little(dt: np.dtype) -> np.dtype:
+    dt = dt.newbyteorder("<")
+    if dt.byteorder == "=":  # newbyteorder keeps "=" for 1-byte types
+        dt = np.dtype(dt.str)
+    return dt
 
 
 def _read_varint(buf: memoryview, p: int) -> tuple[int, int]:

@@ -38,8 +38,8 @@ import numpy as np
 from ..block import Block, empty_block
 from ..errors import GaitflowError, InputError
 from ..types import StreamInfo
-from .codec import (MESSAGE_ENCODING, SCHEMA_ENCODING, SCHEMA_NAME, ChannelCodec,
-                    info_to_metadata, schema_data, to_jsonable)
+from .codec import (MESSAGE_ENCODING, PRECISIONS, SCHEMA_ENCODING, SCHEMA_NAME, ChannelCodec,
+                    info_to_metadata, schema_data, storage_dtype_for, to_jsonable)
 from .mcapreader import DAMAGED_FIX, Chan, McapFile, Seg
 from .mcapreader import open_mcap as _open_mcap_raw
 from .mcapwriter import COMPRESSIONS, LIBRARY, ZSTD_LEVEL, McapWriter
@@ -116,7 +116,9 @@ class RecordingWriter:
     ``"zstd"`` (level :data:`ZSTD_LEVEL`, checksummed; about a third of the size for quantized
     sensor data, ~5x slower to write) or ``"lz4"`` (see ``docs/mcap.md``); ``message_rows`` the rows
     per message (blocks are buffered per topic, so a stage fed one-sample blocks still
-    produces ``message_rows``-row messages).
+    produces ``message_rows``-row messages); ``precision`` ``"float64"`` (exact, the default)
+    or ``"float32"``: sampled float64 streams without time fields are stored as float32 and
+    read back as float64 (half the bytes; see ``gaitflow.io.codec``, *Storage precision*).
 
     Data goes to ``<path>.partial``; :meth:`close` with ``ok=True`` fsyncs it and renames it
     onto ``path``.  ``close(ok=False)`` finishes the ``.partial`` with run status ``failed``
@@ -129,7 +131,10 @@ class RecordingWriter:
 
     def __init__(self, path: str | os.PathLike[str], *, recording: dict[str, Any],
                  pipeline: dict[str, Any] | None = None, compression: str = "none",
-                 message_rows: int = 2048) -> None:
+                 message_rows: int = 2048, precision: str = "float64") -> None:
+        if precision not in PRECISIONS:
+            raise GaitflowError(f"unknown storage precision {precision!r}", field="precision",
+                                fix=f"use one of {', '.join(PRECISIONS)}")
         if compression not in COMPRESSIONS:
             raise GaitflowError(f"unknown MCAP compression {compression!r}",
                                 field="compression", fix=f"use one of {', '.join(COMPRESSIONS)}")
@@ -140,6 +145,7 @@ class RecordingWriter:
         self.partial_path = Path(str(self.path) + ".partial")
         self.message_rows = int(message_rows)
         self.compression = compression
+        self.precision = precision
         _check_output_path(self.path)
         rec_meta = _encode_meta(recording or {}, "recording")  # fail on bad metadata early
         pipeline = dict(pipeline or {})
@@ -192,10 +198,12 @@ class RecordingWriter:
             raise GaitflowError(f"stream {topic} is added twice to {self.path}", field=topic,
                                 fix="two producers write the same topic; rename one of them "
                                     "(or turn off the source's passthrough)")
-        meta = info_to_metadata(info, topic)
+        storage = storage_dtype_for(info.type, self.precision)
+        meta = info_to_metadata(info, topic, storage)
+        codec = ChannelCodec(topic, info.type, storage)
         cid = self.mcap.register_channel(topic=topic, message_encoding=MESSAGE_ENCODING,
                                          schema_id=self._schema_id, metadata=meta)
-        self._topics[topic] = _Out(ChannelCodec(topic, info.type), cid, info,
+        self._topics[topic] = _Out(codec, cid, info,
                                    json.dumps(info.meta, sort_keys=True, default=str))
 
     @property
@@ -376,7 +384,7 @@ class _Assembler:
         self.rows = rows
         if rows is not None:
             self.t = np.empty(rows, np.int64)
-            self.v = np.empty((rows, ch.width), ch.dtype)
+            self.v = np.empty((rows, ch.width), ch.value_dtype)  # widens float32 storage
         self.parts: list[tuple[np.ndarray, np.ndarray]] = []
 
     def add(self, first: int, t: np.ndarray, v: np.ndarray) -> None:
@@ -412,7 +420,7 @@ class _Assembler:
         if not self.parts:
             return empty_block(self.ch.info.type)  # type: ignore[union-attr]
         t = np.concatenate([p[0] for p in self.parts])
-        v = np.concatenate([p[1] for p in self.parts])
+        v = np.concatenate([p[1] for p in self.parts]).astype(self.ch.value_dtype, copy=False)
         self.parts = []
         return Block(t, v.reshape(len(t), self.ch.width))
 
@@ -535,7 +543,7 @@ class BlockReader:
                 expected[cid] = first + len(t)
                 self.progress = min(max((lt - self._t0) / span, 0.0), 1.0)
                 if len(t):
-                    yield ch.topic, Block(t.copy(), v.copy())
+                    yield ch.topic, Block(t.copy(), v.astype(ch.value_dtype))  # a copy
             self.progress = 1.0
         finally:
             heap.clear()
@@ -610,6 +618,7 @@ def summarize(path: str | os.PathLike[str]) -> dict[str, Any]:
             channels.append({
                 "topic": c.topic, "type": info.type.name, "fields": list(info.type.fields),
                 "units": list(info.type.units), "dtype": info.type.dtype,
+                "storage_dtype": c.dtype.str if c.dtype is not None else info.type.dtype,
                 "frame": info.type.frame, "regular": info.type.regular,
                 "rate_hz": info.rate_hz, "rate_hz_measured": measured, "rows": rows,
                 "messages": int(s.get("messages") or 0),

@@ -39,8 +39,8 @@ from mcap.records import Attachment, Channel, Metadata, Schema
 from ..errors import GaitflowError, InputError
 from ..types import StreamInfo
 from .checksum import crc32
-from .codec import (MESSAGE_ENCODING, SCHEMA_NAME, decode_block, decode_fast, info_from_metadata,
-                    is_gaitflow_channel)
+from .codec import (MESSAGE_ENCODING, SCHEMA_NAME, STORAGE_KEY, decode_block, decode_fast,
+                    info_from_metadata, is_gaitflow_channel)
 from .codec import ChannelCodec
 from .mcapwriter import MAGIC
 
@@ -66,9 +66,10 @@ class Chan:
     encoding: str
     metadata: dict[str, str]
     info: StreamInfo | None = None
-    dtype: np.dtype | None = None
+    dtype: np.dtype | None = None  # on disk (float32 for streams stored at that precision)
     width: int = 0
     head: bytes = b""
+    value_dtype: np.dtype | None = None  # in memory: the stream type's dtype
 
 
 @dataclass
@@ -194,8 +195,15 @@ class McapFile:
                                      f"{sname!r} / encoding {ch.message_encoding!r}, not "
                                      f"{SCHEMA_NAME} / {MESSAGE_ENCODING}", file=self.path,
                                      field=ch.topic, fix=DAMAGED_FIX)
-                codec = ChannelCodec(ch.topic, c.info.type)
+                try:
+                    codec = ChannelCodec(ch.topic, c.info.type, c.metadata.get(STORAGE_KEY))
+                except (GaitflowError, TypeError) as exc:
+                    why = exc.problems[0].message if isinstance(exc, GaitflowError) else exc
+                    raise InputError(f"channel {ch.topic} has a bad {STORAGE_KEY} "
+                                     f"{c.metadata.get(STORAGE_KEY)!r} ({why})",
+                                     file=self.path, field=ch.topic, fix=DAMAGED_FIX) from None
                 c.dtype, c.width, c.head = codec.dtype, codec.width, codec.head
+                c.value_dtype = codec.value_dtype
             self.channels[cid] = c
 
     def _read_summary(self) -> bool:

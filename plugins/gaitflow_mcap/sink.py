@@ -6,6 +6,7 @@ __all__ = ["McapSink"]
 from typing import Any
 
 from gaitflow import Block, InputError, Param, RunContext, RunError, Sink
+from gaitflow.io.codec import PRECISIONS
 from gaitflow.io.mcapfile import COMPRESSIONS, RecordingWriter
 from gaitflow.types import StreamInfo
 
@@ -37,6 +38,11 @@ class McapSink(Sink):
                              "zstd (about a third of the size for sensor data, ~5x slower to "
                              "write) or lz4",
                              choices=COMPRESSIONS),
+        "precision": Param("str", "float64", "storage of sampled float streams (orientations, "
+                           "positions, skeleton, joint angles): float64 (exact) or float32 "
+                           "(half the bytes, relative rounding 6e-8: 0.06 mm at 1 km; read "
+                           "back as float64; event and stride tables stay float64)",
+                           choices=PRECISIONS),
         "message_rows": Param("int", 2048, "rows per MCAP message (8 s at 256 Hz)", bounds=(1, 1 << 24)),
         "viz": Param("bool", True, "also write Foxglove-ready channels (gaitflow.io.viz)"),
         "viz_select": Param("str", "final", "which streams get Foxglove channels: 'final' "
@@ -52,7 +58,8 @@ class McapSink(Sink):
                              fix="give -o OUTPUT.mcap (or set the sink's params.path)")
         self.writer_ = RecordingWriter(self.path, recording=ctx.recording,
                                        pipeline=ctx.pipeline, compression=self.compression,
-                                       message_rows=self.message_rows)
+                                       message_rows=self.message_rows,
+                                       precision=self.precision)
         for topic, info in streams.items():
             self.writer_.add_stream(topic, info)
         cls = _viz_encoder_class() if self.viz else None
