@@ -92,6 +92,15 @@ def assert_blocks_identical(a: Block, b: Block) -> None:
     assert a.values.tobytes() == b.values.tobytes()  # bit-exact, NaN payloads and -0.0 included
 
 
+def third_party_times(msg, rate_hz: float) -> np.ndarray:
+    """Row times of a decoded SampleBlock by the rule documented in gaitflow.io.codec (written
+    out here independently of gaitflow's own reader)."""
+    if msg.n_samples and not msg.timestamps_ns:
+        i = np.arange(msg.first_index, msg.first_index + msg.n_samples, dtype=np.float64)
+        return msg.t0_ns + np.round(i * (1e9 / rate_hz)).astype(np.int64)
+    return np.frombuffer(msg.timestamps_ns, "<i8")
+
+
 def write_in_pieces(path, streams, sizes=(1, 7, 300, 64), **kw):
     """Write streams through RecordingWriter in blocks of varying sizes, interleaved."""
     w = RecordingWriter(path, recording={"subject": {"height_m": 1.8}}, **kw)
@@ -130,6 +139,73 @@ def test_hand_encoding_is_the_protobuf_serialization(stype, n, first):
         assert got[0] == first
         assert np.array_equal(got[1], t)
         assert got[2].tobytes() == v.tobytes()
+
+
+@pytest.mark.parametrize("t0", [0, 123_456_789, -5_000_000_000])
+@pytest.mark.parametrize("first", [0, 1, 300_001])
+def test_grid_times_are_left_out_and_recomputed_exactly(t0, first):
+    """A regular stream's message on its time grid carries t0_ns instead of 8 bytes a row; the
+    bytes are protobuf's own serialization and both decoders rebuild the exact times."""
+    c = codec.ChannelCodec("/o", ORIENTATION, rate_hz=RATE)
+    n = 300
+    v = np.random.default_rng(1).standard_normal((n, 4))
+    t = block_from_rate(np.zeros((first + n, 1)), RATE, t0_ns=t0).t_ns[first:]
+    assert c.on_grid(first, t, t0) and not c.on_grid(first, t + 1, t0)
+    data = c.encode(first, t, v, t0_ns=t0)
+    ref = codec.SampleBlock(first_index=first, n_samples=n, dtype="<f8", t0_ns=t0,
+                            fields=[codec.FieldMsg(name=f, unit=u)
+                                    for f, u in zip(ORIENTATION.fields, ORIENTATION.units)],
+                            data=v.tobytes())
+    assert data == ref.SerializeToString()
+    assert len(data) < len(c.encode(first, t, v)) - 8 * n + 12
+    fast = codec.decode_fast(memoryview(data), c.head, c.dtype, c.width, RATE)
+    slow = codec.decode_block(data, c.dtype, c.width, RATE)
+    for got in (fast, slow):
+        assert got[0] == first and np.array_equal(got[1], t) and got[2].tobytes() == v.tobytes()
+    assert np.array_equal(third_party_times(ref, RATE), t)
+    # without the channel's rate the times cannot be known: said, never guessed
+    assert codec.decode_fast(memoryview(data), c.head, c.dtype, c.width) is None
+    with pytest.raises(ValueError, match="no sample rate"):
+        codec.decode_block(data, c.dtype, c.width)
+
+
+def test_off_grid_messages_keep_their_times(tmp_path):
+    """Jittered or gapped times on a regular stream are written explicitly, so nothing moves."""
+    n = 5000
+    blk = block_from_rate(np.random.default_rng(2).standard_normal((n, 4)), RATE)
+    t = blk.t_ns.copy()
+    t[2500] += 1  # one nanosecond off the grid in the second message
+    t[4100:] += 7_000_000  # a gap: every later row off the original grid
+    jittered = Block(t, blk.values)
+    on, off = tmp_path / "on.mcap", tmp_path / "off.mcap"
+    for path, b in ((on, blk), (off, jittered)):
+        w = RecordingWriter(path, recording={})
+        w.add_stream("/o", StreamInfo(ORIENTATION, RATE))
+        w.write("/o", b)
+        w.close()
+        assert_blocks_identical(read_recording(path).streams["/o"][1], b)
+        assert_blocks_identical(concat([x for _, x in iter_blocks(path)]), b)
+    explicit = 0
+    from mcap.reader import make_reader
+    with open(off, "rb") as fh:
+        for _, _, m in make_reader(fh).iter_messages():
+            explicit += bool(codec.SampleBlock.FromString(m.data).timestamps_ns)
+    assert explicit == 2  # rows 2048..4095 (the 1 ns) and 4096..4999 (the gap), not 0..2047
+    assert off.stat().st_size - on.stat().st_size > 8 * (n - 2048) - 100
+
+
+def test_layout_1_files_with_explicit_times_are_read(tmp_path, monkeypatch):
+    """Files of gaitflow's first block layout (every message with its times) stay readable."""
+    path = tmp_path / "v1.mcap"
+    streams = leg_streams(3000, truth=False)
+    monkeypatch.setattr(codec.ChannelCodec, "on_grid", lambda self, *a: False)
+    monkeypatch.setattr(codec, "LAYOUT_VERSION", "1")
+    write_recording(path, streams, {})
+    monkeypatch.undo()
+    assert b'gaitflow.layout\x01\x00\x00\x001' in path.read_bytes()
+    rec = read_recording(path)
+    for topic, (_, blk) in streams.items():
+        assert_blocks_identical(rec.streams[topic][1], blk)
 
 
 def test_non_canonical_field_order_is_decoded_by_the_general_path():
@@ -201,7 +277,7 @@ def test_round_trip_through_each_compression_and_the_mcap_library(tmp_path, comp
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             assert schema.name == "gaitflow.SampleBlock" and schema.encoding == "protobuf"
             msg = codec.SampleBlock.FromString(message.data)
-            ts = np.frombuffer(msg.timestamps_ns, "<i8")
+            ts = third_party_times(msg, float(channel.metadata["gaitflow.rate_hz"]))
             assert message.log_time == ts[0] >= last
             last = message.log_time
             seen[channel.topic].append(np.frombuffer(msg.data, msg.dtype).reshape(msg.n_samples, -1))
@@ -863,3 +939,22 @@ def test_recording_meta_and_stream_infos_do_not_need_the_data(tmp_path, monkeypa
     assert set(stream_infos(path)) == set(leg_streams(10))
     s = summarize(path)  # rows and times from the stats record
     assert {c["rows"] for c in s["channels"]} == {3000}
+
+
+def test_the_documented_third_party_reader_gets_the_exact_times(tmp_path):
+    """docs/mcap.md's snippet (mcap + protobuf only) on a file gaitflow wrote."""
+    import re
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "mcap.md").read_text()
+    code = re.search(r"## Reading a file without gaitflow\n\n```python\n(.*?)```", doc,
+                     re.S).group(1)
+    path = tmp_path / "walk.mcap"
+    streams = leg_streams(5000, truth=False)
+    write_recording(path, streams, {})
+    ns: dict = {}
+    exec(code.replace('"walk.mcap"', repr(str(path))), ns)  # noqa: S102 - our own docs
+    b, blk = ns["b"], streams["/imu/left/foot"][1]
+    assert b.timestamps_ns == b""  # the last message is on the grid: times left out
+    rows = slice(b.first_index, b.first_index + b.n_samples)
+    assert np.array_equal(ns["t_ns"], blk.t_ns[rows])
+    assert ns["values"].tobytes() == blk.values[rows].tobytes()

@@ -15,7 +15,22 @@ schema record holds a serialized ``FileDescriptorSet``, as Foxglove and the MCAP
       repeated Field fields = 4; // the columns (name, SI unit), in order
       bytes  data          = 5;  // n_samples x len(fields) values, row-major, little-endian
       bytes  timestamps_ns = 6;  // n_samples x "<i8": time of every row [ns]
+      int64  t0_ns         = 7;  // grid origin [ns] when timestamps_ns is left out
     }
+
+Row times of sampled streams: a message of a regular stream whose rows lie exactly on the
+stream's time grid leaves ``timestamps_ns`` out (it would be 8 bytes a row, a quarter to a half
+of a float32-stored orientation or position stream) and carries the grid origin ``t0_ns``
+instead; row ``k`` of such a message is at
+
+    t0_ns + round((first_index + k) * (1e9 / rate_hz))   [ns, float64 arithmetic, round half even]
+
+with ``rate_hz`` the channel's ``gaitflow.rate_hz`` (:func:`gaitflow.block.regular_times`).
+The writer checks every message against this formula and writes the times explicitly whenever
+they differ by even 1 ns, so no time is ever changed.  Rule for readers: ``n_samples > 0``
+and no ``timestamps_ns`` means grid times (``t0_ns`` absent = 0, as proto3 omits zeros).
+Channels written this way have ``gaitflow.layout = "2"``; layout ``"1"`` (always explicit
+times) is read as well.
 
 The descriptor is built at import time with ``descriptor_pb2`` in a private descriptor pool
 (no ``protoc``, no generated code, no clash with another module defining the same name).
@@ -34,7 +49,7 @@ Every gaitflow channel carries (string map, constant per channel)
 ``.regular``) plus ``gaitflow.doc``, ``gaitflow.rate_hz`` (``repr`` of the float, exact),
 ``gaitflow.segment``, ``gaitflow.side``, ``gaitflow.meta`` (``StreamInfo.meta`` as JSON, with
 ``producer`` = the stage and parameters that made the stream) and ``gaitflow.layout`` (codec
-version, currently ``"1"``).
+version, currently ``"2"``).
 
 Storage precision
 -----------------
@@ -63,14 +78,15 @@ from typing import Any
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from ..block import Block
+from ..block import Block, regular_times
 from ..errors import GaitflowError
 from ..types import StreamInfo, StreamType
 
 SCHEMA_NAME = "gaitflow.SampleBlock"
 SCHEMA_ENCODING = "protobuf"
 MESSAGE_ENCODING = "protobuf"
-LAYOUT_VERSION = "1"
+LAYOUT_VERSION = "2"
+READABLE_LAYOUTS = ("1", "2")
 STORAGE_KEY = "gaitflow.storage_dtype"
 """Channel metadata key of the on-disk dtype when it differs from the stream type's."""
 PRECISIONS = ("float64", "float32")
@@ -93,6 +109,7 @@ def _build_descriptor() -> descriptor_pb2.FileDescriptorProto:
                 type_name=".gaitflow.Field")
     m.field.add(name="data", number=5, type=T.TYPE_BYTES, label=T.LABEL_OPTIONAL)
     m.field.add(name="timestamps_ns", number=6, type=T.TYPE_BYTES, label=T.LABEL_OPTIONAL)
+    m.field.add(name="t0_ns", number=7, type=T.TYPE_INT64, label=T.LABEL_OPTIONAL)
     return fdp
 
 
@@ -133,6 +150,8 @@ _TAG_FIRST = _varint(1 << 3 | 0)
 _TAG_N = _varint(2 << 3 | 0)
 _TAG_DATA = _varint(5 << 3 | 2)
 _TAG_TS = _varint(6 << 3 | 2)
+_TAG_T0 = _varint(7 << 3 | 0)
+_U64_MASK = (1 << 64) - 1
 
 
 # -- JSON of StreamInfo.meta -----------------------------------------------------------------
@@ -218,7 +237,7 @@ def info_from_metadata(metadata: dict[str, str], *, topic: str, file: str) -> St
         raise InputError(f"channel {topic} has no gaitflow metadata (no 'gaitflow.type' key)",
                          file=file, field=topic, fix=fix)
     layout = metadata.get("gaitflow.layout", LAYOUT_VERSION)
-    if layout != LAYOUT_VERSION:
+    if layout not in READABLE_LAYOUTS:
         raise InputError(f"channel {topic} uses gaitflow block layout {layout!r}; this gaitflow "
                          f"reads layout {LAYOUT_VERSION!r}", file=file, field=topic,
                          fix="upgrade gaitflow to read this file")
@@ -248,8 +267,11 @@ class ChannelCodec:
     naming the topic.
     """
 
-    def __init__(self, topic: str, stype: StreamType, storage: str | None = None) -> None:
+    def __init__(self, topic: str, stype: StreamType, storage: str | None = None,
+                 rate_hz: float = 0.0) -> None:
         self.topic = topic
+        self.rate_hz = float(rate_hz) if stype.regular and rate_hz and rate_hz > 0 else 0.0
+        """The grid rate of a sampled stream (0: irregular; times always explicit)."""
         self.stype = stype
         self.width = stype.width
         self.value_dtype = _little(np.dtype(stype.dtype))
@@ -317,10 +339,19 @@ class ChannelCodec:
             f"declared {self.dtype.str} of {self.stype.name}", field=self.topic,
             fix="the producing stage must output its declared dtype")
 
-    def encode_parts(self, first_index: int, t: np.ndarray, v: np.ndarray
-                     ) -> tuple[list[Any], int]:
+    def on_grid(self, first_index: int, t: np.ndarray, t0_ns: int) -> bool:
+        """True when rows ``first_index..`` at times ``t`` lie exactly on the grid
+        ``t0_ns + round(i * 1e9 / rate_hz)`` (then a message may leave its times out)."""
+        if not self.rate_hz or not len(t):
+            return False
+        return bool(np.array_equal(regular_times(len(t), self.rate_hz, first_index, t0_ns), t))
+
+    def encode_parts(self, first_index: int, t: np.ndarray, v: np.ndarray,
+                     t0_ns: int | None = None) -> tuple[list[Any], int]:
         """The message for rows ``t``/``v`` (already prepared) as a list of buffers and their
-        total size: canonical protobuf bytes once joined, without copying the arrays."""
+        total size: canonical protobuf bytes once joined, without copying the arrays.
+        ``t0_ns``: the grid origin, to leave the row times out (only when :meth:`on_grid`
+        says they are the grid's)."""
         n = len(t)
         tags = self._tags.get(n)
         if tags is None:
@@ -337,14 +368,20 @@ class ChannelCodec:
         if dtag:
             parts += [dtag, memoryview(v).cast("B")]
             size += len(dtag) + v.nbytes
-        if ttag:
+        if t0_ns is not None:
+            if t0_ns:
+                t0 = _TAG_T0 + _varint(int(t0_ns) & _U64_MASK)
+                parts.append(t0)
+                size += len(t0)
+        elif ttag:
             parts += [ttag, memoryview(t).cast("B")]
             size += len(ttag) + 8 * n
         return parts, size
 
-    def encode(self, first_index: int, t: np.ndarray, v: np.ndarray) -> bytes:
+    def encode(self, first_index: int, t: np.ndarray, v: np.ndarray,
+               t0_ns: int | None = None) -> bytes:
         """One message holding rows ``t``/``v`` (already prepared), canonical protobuf bytes."""
-        return b"".join(self.encode_parts(first_index, t, v)[0])
+        return b"".join(self.encode_parts(first_index, t, v, t0_ns)[0])
 
     @property
     def head(self) -> bytes:
@@ -375,11 +412,12 @@ def _read_varint(buf: memoryview, p: int) -> tuple[int, int]:
             raise IndexError("varint too long")
 
 
-def decode_fast(buf: memoryview, head: bytes, dtype: np.dtype, width: int
-                ) -> tuple[int, np.ndarray, np.ndarray] | None:
+def decode_fast(buf: memoryview, head: bytes, dtype: np.dtype, width: int,
+                rate_hz: float = 0.0) -> tuple[int, np.ndarray, np.ndarray] | None:
     """Zero-copy decode of a message laid out exactly as :class:`ChannelCodec` writes it
     (fields in number order, this channel's constant ``head``); ``None`` for any other layout
-    (then use :func:`decode_block`, which accepts every valid encoding)."""
+    (then use :func:`decode_block`, which accepts every valid encoding).  ``rate_hz``: the
+    channel's rate, for messages whose row times are the grid's (computed, not a view)."""
     try:
         p, first, n = 0, 0, 0
         end = len(buf)
@@ -402,29 +440,38 @@ def decode_fast(buf: memoryview, head: bytes, dtype: np.dtype, width: int
             p += ln
         else:
             vb = buf[0:0]
-        if n:
-            if buf[p] != 0x32:
-                return None
+        t: np.ndarray | None = None
+        if n and p < end and buf[p] == 0x32:
             ln, p = _read_varint(buf, p + 1)
             if ln != 8 * n:
                 return None
-            tb = buf[p:p + ln]
+            t = np.frombuffer(buf[p:p + ln], dtype="<i8")
             p += ln
-        else:
-            tb = buf[0:0]
+        elif n:  # grid times: t0_ns (absent = 0) and the channel's rate
+            t0 = 0
+            if p < end and buf[p] == 0x38:
+                t0, p = _read_varint(buf, p + 1)
+                if t0 >= 1 << 63:
+                    t0 -= 1 << 64
+            if not rate_hz > 0:
+                return None
+            t = regular_times(n, rate_hz, first, t0)
         if p != end:
             return None
     except IndexError:
         return None
-    return (first, np.frombuffer(tb, dtype="<i8"),
-            np.frombuffer(vb, dtype=dtype).reshape(n, width))
+    if t is None:
+        t = np.zeros(0, np.int64)
+    return first, t, np.frombuffer(vb, dtype=dtype).reshape(n, width)
 
 
-def decode_block(data: bytes | memoryview, dtype: np.dtype, width: int
+def decode_block(data: bytes | memoryview, dtype: np.dtype, width: int, rate_hz: float = 0.0
                  ) -> tuple[int, np.ndarray, np.ndarray]:
-    """Decode one SampleBlock message: ``(first_index, t_ns view, values view)``.
+    """Decode one SampleBlock message: ``(first_index, t_ns, values view)``.
 
-    The arrays are read-only views of the message's byte fields. Raises ``ValueError`` with a sentence when the message is malformed.
+    The values are a read-only view of the message's bytes; the times too, unless the message
+    leaves them out (grid times, computed from ``t0_ns`` and ``rate_hz``).  Raises
+    ``ValueError`` with a sentence when the message is malformed.
     """
     try:
         msg = SampleBlock.FromString(data)
@@ -433,11 +480,15 @@ def decode_block(data: bytes | memoryview, dtype: np.dtype, width: int
     first, n, dt, vb, tb = msg.first_index, msg.n_samples, msg.dtype, msg.data, msg.timestamps_ns
     if dt and dt != dtype.str:
         raise ValueError(f"message dtype {dt!r} differs from the channel's {dtype.str!r}")
-    if len(tb) != 8 * n:
-        raise ValueError(f"message has {len(tb)} timestamp bytes for {n} samples")
     if len(vb) != n * width * dtype.itemsize:
         raise ValueError(f"message has {len(vb)} data bytes for {n} samples x {width} fields "
                          f"of {dtype.str}")
-    t = np.frombuffer(tb, dtype="<i8")
     v = np.frombuffer(vb, dtype=dtype).reshape(n, width)
-    return first, t, v
+    if n and not tb:
+        if not rate_hz > 0:
+            raise ValueError(f"message has no timestamps for its {n} samples and the channel "
+                             "no sample rate to compute them from")
+        return first, regular_times(n, rate_hz, first, msg.t0_ns), v
+    if len(tb) != 8 * n:
+        raise ValueError(f"message has {len(tb)} timestamp bytes for {n} samples")
+    return first, np.frombuffer(tb, dtype="<i8"), v

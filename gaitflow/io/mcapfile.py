@@ -104,6 +104,7 @@ class _Out:
     pend_t: list[np.ndarray] = field(default_factory=list)
     pend_v: list[np.ndarray] = field(default_factory=list)
     pend_rows: int = 0
+    grid_t0: int | None = None  # time of row 0 (sampled streams: messages on its grid omit times)
 
 
 class RecordingWriter:
@@ -200,7 +201,7 @@ class RecordingWriter:
                                     "(or turn off the source's passthrough)")
         storage = storage_dtype_for(info.type, self.precision)
         meta = info_to_metadata(info, topic, storage)
-        codec = ChannelCodec(topic, info.type, storage)
+        codec = ChannelCodec(topic, info.type, storage, info.rate_hz)
         cid = self.mcap.register_channel(topic=topic, message_encoding=MESSAGE_ENCODING,
                                          schema_id=self._schema_id, metadata=meta)
         self._topics[topic] = _Out(codec, cid, info,
@@ -246,7 +247,13 @@ class RecordingWriter:
             out.pend_t, out.pend_v, out.pend_rows = [t[full:].copy()], [v[full:].copy()], n - full
 
     def _emit(self, out: _Out, t: np.ndarray, v: np.ndarray) -> None:
-        parts, size = out.codec.encode_parts(out.rows, t, v)
+        grid = None
+        if out.codec.rate_hz:
+            if out.rows == 0:
+                out.grid_t0 = int(t[0])
+            if out.grid_t0 is not None and out.codec.on_grid(out.rows, t, out.grid_t0):
+                grid = out.grid_t0
+        parts, size = out.codec.encode_parts(out.rows, t, v, grid)
         log_time = max(int(t[0]), 0)  # MCAP times are unsigned; exact times are in the block
         self.mcap.add_message_parts(out.channel_id, log_time, parts, size, log_time,
                                     out.messages & 0xFFFFFFFF)

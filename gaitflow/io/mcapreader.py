@@ -389,11 +389,12 @@ class McapFile:
     def decode(self, ch: Chan, payload: memoryview, seg: Seg
                ) -> tuple[int, np.ndarray, np.ndarray]:
         """``(first_index, t_ns, values)`` views of one block message."""
-        got = decode_fast(payload, ch.head, ch.dtype, ch.width)  # type: ignore[arg-type]
+        rate = ch.info.rate_hz if ch.info is not None and ch.info.type.regular else 0.0
+        got = decode_fast(payload, ch.head, ch.dtype, ch.width, rate)  # type: ignore[arg-type]
         if got is not None:
             return got
         try:
-            return decode_block(payload, ch.dtype, ch.width)  # type: ignore[arg-type]
+            return decode_block(payload, ch.dtype, ch.width, rate)  # type: ignore[arg-type]
         except ValueError as exc:
             raise InputError(f"a message of {ch.topic} in the chunk at byte offset "
                              f"{seg.offset} is corrupt ({exc})", file=self.path, field=ch.topic,
