@@ -48,6 +48,7 @@ from gaitflow import quat
 from gaitflow.errors import RunError
 from gaitflow.types import ORIENTATION, POSITION, SEGMENT_ORIENTATION, StreamInfo
 
+from . import _kernels as K
 from ._buffer import Rows
 from .mounting import mean_quat, mounting_quat, parse_mounting, rot_z, twist_z
 
@@ -548,6 +549,8 @@ class Align(Stage):
                             t_gait_ns=t_gait, rate_hz=self.rate_hz_,
                             strap_method=self.strap_method, min_axis_ratio=self.min_axis_ratio)
         self.cal_ = cal
+        self.hm_ = {s: (np.ascontiguousarray(c.h, np.float64).reshape(4),
+                        np.ascontiguousarray(c.m, np.float64).reshape(4)) for s, c in cal.items()}
         self.calibration_ = {s: c.report() for s, c in cal.items()}
         self.meta_report_.update({
             "reference_s": [float(t[r0] * 1e-9), float(t[r1 - 1] * 1e-9)],
@@ -556,17 +559,21 @@ class Align(Stage):
             "remove_tilt": self.remove_tilt, "segments": self.calibration_})
 
     def _transform(self, blocks: dict[str, Block]) -> dict[str, Block]:
+        """Every row through the constant corrections: :func:`apply_calibration` for the
+        segments, ``h_foot`` for the foot path (one compiled pass per block and port)."""
         assert self.cal_ is not None
         out = {}
         for seg in SEGS:
             b = blocks.get(seg)
             if b is not None and len(b):
-                out[seg] = Block(b.t_ns, apply_calibration(self.cal_[seg], b.values))
+                v = np.empty((len(b), 4))
+                K.calibrate_block(np.ascontiguousarray(b.values, np.float64), *self.hm_[seg], v)
+                out[seg] = Block(b.t_ns, v)
         b = blocks.get("position")
         if b is not None and len(b):
-            h = self.cal_["foot"].h
-            v = np.concatenate([quat.rotate(h, b.values[:, :3]), quat.rotate(h, b.values[:, 3:])],
-                               axis=1)
+            v = np.empty((len(b), 6))
+            K.rotate_path_block(np.ascontiguousarray(b.values, np.float64), self.hm_["foot"][0],
+                                v)
             out["position"] = Block(b.t_ns, v)
         return out
 

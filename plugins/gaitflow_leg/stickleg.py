@@ -13,6 +13,13 @@ The origin is moved so that the ankle of the first sample is (0, 0, 0).  Joint a
 :func:`gaitflow.anatomy.joint_angles` with an upright pelvis frame whose heading is the foot's
 heading during the most recent stance (causal, held through swing; ``heading: fixed`` keeps
 the pelvis facing +X).
+
+The stage computes all this in one compiled call per block
+(:func:`gaitflow_leg._kernels.stickleg_block`): the joint positions are those of
+:func:`stick_leg` bit for bit, the joint angles those of :func:`gaitflow.anatomy.joint_angles`
+on the pelvis of :func:`stance_heading` to a few units in the last place.  When the four
+inputs arrive as blocks of one length on one time grid (what ``gaitflow.align`` and the engine
+deliver) nothing is buffered or copied; otherwise the rows are held until all four have them.
 """
 from __future__ import annotations
 
@@ -24,10 +31,10 @@ import numpy as np
 
 from gaitflow import Block, Param, Port, Stage
 from gaitflow import quat
-from gaitflow.anatomy import heading_frame, joint_angles
 from gaitflow.errors import GaitflowError, RunError
 from gaitflow.types import JOINT_ANGLES, POSITION, SEGMENT_ORIENTATION, SKELETON, StreamInfo
 
+from . import _kernels as K
 from ._buffer import Rows
 
 _X = np.array([1.0, 0.0, 0.0])
@@ -157,7 +164,12 @@ class StickLeg(Stage):
         self.side_ = self.side or inputs["foot"].side or "left"
         self.buf_ = {p: Rows(POSITION.width if p == "position" else 4) for p in self.inputs}
         self.origin_: np.ndarray | None = None
-        self.heading_ = 0.0
+        self.pelvis_ = np.array([1.0, 0.0])  # held pelvis frame (cos, sin of heading/2)
+        self.lengths_ = np.array([self.len_[s] for s in _SEGS])
+        self.work_ = np.empty(K.N_WORK)
+        self.fixed_ = self.heading == "fixed"
+        self.side_sign_ = 1.0 if self.side_ != "right" else -1.0
+        self.held_ = False  # rows buffered (inputs arrived unequal)
 
     def output_infos(self, inputs: dict[str, StreamInfo]) -> dict[str, StreamInfo]:
         meta: dict[str, Any] = {"lengths_m": dict(self.len_),
@@ -169,33 +181,60 @@ class StickLeg(Stage):
                                             meta={"stickleg": meta})}
 
     def process(self, blocks: dict[str, Block]) -> dict[str, Block]:
+        rows = self._aligned(blocks)
+        if rows is None:
+            rows = self._buffered(blocks)
+            if rows is None:
+                return {}
+        t, qf, qs, qt, pos = rows
+        n = len(t)
+        if self.origin_ is None:
+            self.origin_ = pos[0, :3] - quat.rotate(qf[0], self.offset_)
+        skel = np.empty((n, SKELETON.width))
+        ang = np.empty((n, JOINT_ANGLES.width))
+        K.stickleg_block(qf, qs, qt, pos, self.lengths_, self.offset_, self.origin_,
+                         self.stance_speed, self.fixed_, self.side_sign_, self.pelvis_, skel,
+                         ang, self.work_)
+        return {"skeleton": Block(t, skel), "joint_angles": Block(t, ang)}
+
+    def _aligned(self, blocks: dict[str, Block]) -> tuple[np.ndarray, ...] | None:
+        """The common case, without copies: nothing buffered and four blocks of one length on
+        one time grid.  Returns (t, foot, shank, thigh, position) or None."""
+        if self.held_:
+            return None
+        f, s, h, p = (blocks.get("foot"), blocks.get("shank"), blocks.get("thigh"),
+                      blocks.get("position"))
+        if f is None or s is None or h is None or p is None:
+            return None
+        t = f.t_ns
+        n = len(t)
+        if n == 0 or len(s) != n or len(h) != n or len(p) != n or t.dtype != np.int64 or \
+                not K.same_times(t, s.t_ns, h.t_ns, p.t_ns):
+            return None
+        c = np.ascontiguousarray
+        return (t, c(f.values, np.float64), c(s.values, np.float64), c(h.values, np.float64),
+                c(p.values, np.float64))
+
+    def _buffered(self, blocks: dict[str, Block]) -> tuple[np.ndarray, ...] | None:
+        """The general case: append to the buffers and take the rows that all four inputs
+        have; the rest stays buffered.  Returns (t, foot, shank, thigh, position) or None."""
         for p, b in blocks.items():
             self.buf_[p].append(b)
         n = min(len(r) for r in self.buf_.values())
         if n == 0:
-            return {}
+            self.held_ = any(len(r) for r in self.buf_.values())
+            return None
         t = self.buf_["foot"].t[:n].copy()
         for p, r in self.buf_.items():
             if not np.array_equal(r.t[:n], t):
                 raise RunError(f"stickleg: input {p!r} is not on the foot orientation's time "
                                "grid", fix="feed orientations and the foot path computed from "
                                            "one recording grid (gaitflow.sync first)")
-        qf, qs, qt = (self.buf_[s].v[:n].copy() for s in _SEGS)
-        pos = self.buf_["position"].v[:n].copy()
+        # views: the buffers are replaced below, so these rows are not overwritten
+        vals = tuple(self.buf_[p].v[:n] for p in ("foot", "shank", "thigh", "position"))
         for p, r in self.buf_.items():  # keep the rows not yet matched
             rest = r.view(n)
             self.buf_[p] = Rows(r.v.shape[1])
             self.buf_[p].append(rest)
-        if self.origin_ is None:
-            self.origin_ = pos[0, :3] - quat.rotate(qf[0], self.offset_)
-        joints = stick_leg(qf, qs, qt, pos[:, :3], foot_length=self.len_["foot"],
-                           shank_length=self.len_["shank"], thigh_length=self.len_["thigh"],
-                           sensor_offset=self.offset_, origin=self.origin_)
-        skel = np.concatenate([joints, qf, qs, qt], axis=1)
-        if self.heading == "fixed":
-            head = np.zeros(n)
-        else:
-            head, self.heading_ = stance_heading(qf, pos[:, 3:], self.stance_speed,
-                                                 self.heading_)
-        ang = joint_angles(heading_frame(head), qt, qs, qf, side=self.side_)
-        return {"skeleton": Block(t, skel), "joint_angles": Block(t, ang)}
+        self.held_ = any(len(r) for r in self.buf_.values())
+        return (t,) + vals
