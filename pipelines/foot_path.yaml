@@ -28,7 +28,9 @@ stages:
 sinks:
   out:
     uses: gaitflow.mcap_sink
-    params: {path: "${output}"}
+    # sampled streams stored as float32 (half the bytes; 0.06 mm at 1 km, 1e-5 deg), read
+    # back as float64; stride/event tables stay float64 (precision: float64 = exact)
+    params: {path: "${output}", precision: float32}
 
 variants:
   threshold:

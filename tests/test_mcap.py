@@ -333,6 +333,8 @@ def test_float32_storage_halves_sampled_streams_and_reads_back_as_float64(tmp_pa
             stored = channel.metadata.get(codec.STORAGE_KEY)
             assert msg.dtype == (stored or channel.metadata["gaitflow.dtype"])
             assert (stored == "<f4") == (channel.topic in ("/o", "/sk"))
+    # raw sensor signals stay exact at any precision (a live recording is their only copy)
+    assert codec.storage_dtype_for(IMU_RAW, "float32") is None
     assert "stored as float32" in subprocess.run(
         [sys.executable, "-m", "gaitflow", "info", str(small)], capture_output=True,
         text=True).stdout

@@ -1034,7 +1034,12 @@ def test_view_derives_the_channels_of_a_file_recorded_without_them(walk, tmp_pat
 def test_view_shows_the_recovered_part_of_a_killed_run(walk, tmp_path):
     full = record(tmp_path / "full.mcap", walk)
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.8)])  # no summary
+    from mcap.reader import make_reader
+
+    with open(full, "rb") as fh:
+        last = make_reader(fh).get_summary().chunk_indexes[-1]
+    # killed while writing its last chunk: no summary, every earlier chunk complete
+    cut.write_bytes(full.read_bytes()[: last.chunk_start_offset + last.chunk_length // 2])
     proc = subprocess.Popen(_gaitflow("view", str(cut), "--port", "0", "--once", "--rate", "0"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -60,7 +60,7 @@ return float64 arrays (the float32 values widened exactly).  The rounding is the
 (relative 6e-8: 0.06 mm at 1 km, 1e-5 deg of a rotation); a finite value outside the float32
 range is an error, never an infinity.  Only sampled (regular) streams without time-valued
 fields are eligible (:func:`float32_eligible`): stride and event tables keep their float64
-times.
+times, and raw sensor signals are always stored exactly.
 """
 from __future__ import annotations
 
@@ -185,12 +185,17 @@ def _dumps(obj: Any, where: str) -> str:
 
 
 # -- channel metadata ------------------------------------------------------------------------
+RAW_SENSOR_TYPES = ("imu.raw/v1",)
+"""Recorded sensor signals: always stored exactly (a live run's recording is their only copy)."""
+
+
 def float32_eligible(stype: StreamType) -> bool:
-    """True for the streams float32 storage applies to: sampled (regular) float64 streams
-    none of whose fields is a time (unit ``s``), e.g. orientations, positions, the skeleton,
-    joint angles, raw IMU signals."""
+    """True for the streams float32 storage applies to: derived sampled (regular) float64
+    streams none of whose fields is a time (unit ``s``) — orientations, positions, the
+    skeleton, joint angles.  Raw sensor signals (:data:`RAW_SENSOR_TYPES`) are not: a live
+    run's recording may be their only copy."""
     return (stype.regular and np.dtype(stype.dtype) == np.dtype("<f8")
-            and "s" not in stype.units)
+            and "s" not in stype.units and stype.name not in RAW_SENSOR_TYPES)
 
 
 def storage_dtype_for(stype: StreamType, precision: str) -> str | None:

@@ -38,11 +38,11 @@ class McapSink(Sink):
                              "zstd (about a third of the size for sensor data, ~5x slower to "
                              "write) or lz4",
                              choices=COMPRESSIONS),
-        "precision": Param("str", "float64", "storage of sampled float streams (orientations, "
+        "precision": Param("str", "float64", "storage of derived sampled streams (orientations, "
                            "positions, skeleton, joint angles): float64 (exact) or float32 "
                            "(half the bytes, relative rounding 6e-8: 0.06 mm at 1 km; read "
-                           "back as float64; event and stride tables stay float64)",
-                           choices=PRECISIONS),
+                           "back as float64); raw IMU data and event/stride tables are always "
+                           "stored exactly", choices=PRECISIONS),
         "message_rows": Param("int", 2048, "rows per MCAP message (8 s at 256 Hz)", bounds=(1, 1 << 24)),
         "viz": Param("bool", True, "also write Foxglove-ready channels (gaitflow.io.viz)"),
         "viz_select": Param("str", "final", "which streams get Foxglove channels: 'final' "
