@@ -16,6 +16,11 @@ Definitions (the same as the simulator's truth, ``docs/gait-parameters.md``):
   ``min_toe_clearance_m`` the mid-swing local minimum of the toe height above its stance
   height (between the two toe-height maxima of the swing; the global minimum of the middle
   half of the swing when there is no clear double peak).
+
+These plain-numpy functions are the definitions.  The stage runs their compiled twins in
+:mod:`gaitflow_gait._kernels` (one kernel call per block); ``tests/test_gait_kernel.py``
+checks them against these functions and the stage against the former plain-Python stage
+built on them.
 """
 from __future__ import annotations
 
