@@ -542,3 +542,204 @@ def test_simulated_turning_walk_hip_angles_follow_the_stance_heading():
     assert rms[0] < 1.5 and rms[1] < 4.0 and rms[2] < 8.0, rms
     t_skel = walk.truth("skeleton")[1].values
     assert 1e3 * np.abs(skel[:, :12] - t_skel[:, :12]).max() < 3.0
+
+
+# --- the compiled stages against plain numpy references (noisy simulated walk) --------------
+# What align and stickleg computed before their kernels (gaitflow_leg._kernels), written out
+# with numpy matrices, and a driver that feeds a stage blocks of unequal, misaligned lengths
+# (the engine itself always delivers aligned blocks).
+def _np_qmul(a, b):
+    """Hamilton product of quaternion rows (numpy, broadcast)."""
+    a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2],
+                    axis=-1)
+
+
+def _np_mat(q):
+    """Rotation matrices (n, 3, 3) of quaternion rows (normalised here)."""
+    q = np.asarray(q, float)
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)],
+                    -2)
+
+
+def align_reference(cal, inputs):
+    """Align's output rows: ``h q conj(m)`` with w >= 0 per segment, the path turned by the
+    foot's ``h``."""
+    out = {}
+    for s in ("foot", "shank", "thigh"):
+        c = cal[s]
+        q = _np_qmul(_np_qmul(c.h, inputs[s][1].values), c.m * [1.0, -1.0, -1.0, -1.0])
+        out[s] = np.where(q[:, :1] < 0, -q, q)
+    if "position" in inputs:
+        r = _np_mat(cal["foot"].h)
+        v = inputs["position"][1].values
+        out["position"] = np.concatenate([v[:, :3] @ r.T, v[:, 3:] @ r.T], axis=1)
+    return out
+
+
+def _yxz(r):
+    """Y-X-Z angles (a, b, c) of rotation matrices r (n, 3, 3): r = Ry(a) Rx(b) Rz(c)."""
+    return (np.arctan2(r[:, 0, 2], r[:, 2, 2]), np.arcsin(np.clip(-r[:, 1, 2], -1, 1)),
+            np.arctan2(r[:, 1, 0], r[:, 1, 1]))
+
+
+def stickleg_reference(inputs, lengths, offset, stance_speed=0.05, heading="last_stance",
+                       side="left"):
+    """StickLeg's skeleton and joint angles: Eq. 1 with rotation matrices, the heading of the
+    last stance in a plain-Python loop, the joint angles from R_P^T R_D."""
+    qf, qs, qt, pos = (inputs[p][1].values for p in ("foot", "shank", "thigh", "position"))
+    lf, ls, lt = lengths
+    rf, rs, rt = _np_mat(qf), _np_mat(qs), _np_mat(qt)
+    p_a = pos[:, :3] - rf @ offset
+    p_a = p_a - p_a[0]
+    p_f = p_a + rf @ [lf, 0.0, 0.0]
+    p_k = p_a + rs @ [0.0, 0.0, ls]
+    p_h = p_k + rt @ [0.0, 0.0, lt]
+    head = np.zeros(len(qf))
+    h = 0.0
+    for i in range(len(qf)):
+        if heading != "fixed" and float(np.sqrt(np.sum(pos[i, 3:] ** 2))) < stance_speed:
+            h = float(np.arctan2(rf[i, 1, 0], rf[i, 0, 0]))
+        head[i] = h
+    cz, sz, zero, one = np.cos(head), np.sin(head), np.zeros(len(head)), np.ones(len(head))
+    rp = np.stack([np.stack([cz, -sz, zero], -1), np.stack([sz, cz, zero], -1),
+                   np.stack([zero, zero, one], -1)], -2)
+    ha, hb, hc = _yxz(np.swapaxes(rp, 1, 2) @ rt)
+    ka, _, _ = _yxz(np.swapaxes(rt, 1, 2) @ rs)
+    aa, ab, ac = _yxz(np.swapaxes(rs, 1, 2) @ rf)
+    s = 1.0 if side != "right" else -1.0
+    ang = np.stack([-ha, s * hb, -s * hc, ka, -aa, -s * ab, -s * ac], axis=1)
+    return np.concatenate([p_a, p_f, p_k, p_h, qf, qs, qt], axis=1), ang
+
+
+def feed(stage, inputs, sizes, recording=None):
+    """Run ``stage`` by hand: call ``process`` with the k-th piece of every input, input
+    ``p`` cut in pieces of ``sizes[p]`` rows (empty blocks once an input has run out), then
+    ``finish``; return the concatenated outputs ``{port: Block}``."""
+    from gaitflow import RunContext
+    from gaitflow.block import Block, concat
+    stage.start({p: info for p, (info, _) in inputs.items()},
+                RunContext(recording=recording or {}, stage_id="stage"))
+    pieces = {p: [b.slice(i, i + sizes[p]) for i in range(0, len(b), sizes[p])]
+              for p, (_, b) in inputs.items()}
+    outs = []
+    for k in range(max(len(v) for v in pieces.values())):
+        outs.append(stage.process({
+            p: v[k] if k < len(v) else Block(np.zeros(0, np.int64),
+                                              np.zeros((0, inputs[p][1].values.shape[1])))
+            for p, v in pieces.items()}))
+    outs.append(stage.finish())
+    return {port: concat([o[port] for o in outs if o and port in o], stage.outputs[port].type)
+            for port in stage.outputs}
+
+
+@pytest.fixture(scope="module")
+def noisy_walk():
+    """A simulated walk with sensor noise (30 deg strap rotation) through the first stages of
+    pipelines/madgwick_ccd.yaml (Madgwick, stance threshold, ZUPT): align's inputs, and
+    align's output (stickleg's inputs)."""
+    sim = _sim()
+    madgwick = pytest.importorskip("gaitflow_orientation.madgwick")
+    detectors = pytest.importorskip("gaitflow_stance.detectors")
+    zupt = pytest.importorskip("gaitflow_footpath.zupt")
+    from gaitflow.engine import Node
+    from gaitflow.testing import ArraySource, run_nodes
+    walk = sim.simulate_walk(n_strides=8, noise=True, strap_rotation_deg=30.0, seed=7)
+    segs = ("foot", "shank", "thigh")
+    nodes = [Node("src", ArraySource({s: walk.imu(s) for s in segs}, walk.recording))]
+    for s in segs:
+        nodes.append(Node(f"o_{s}", madgwick.Madgwick(beta=0.01, acc_gate=1.0,
+                                                      bias_from_still=True, init_still_s=2.0),
+                          {"imu": ("src", s)}))
+    nodes.append(Node("stance", detectors.StanceThreshold(min_gap_s=0.15), {"imu": ("src", "foot")}))
+    nodes.append(Node("path", zupt.Zupt(level_floor=True),
+                      {"imu": ("src", "foot"), "orientation": ("o_foot", "orientation"),
+                       "stance": ("stance", "stance")}))
+    res = run_nodes(nodes, block_size=256).results()
+    align_in = {s: res[f"/o_{s}/orientation"] for s in segs}
+    align_in["position"] = res["/path/position"]
+    leg_in = run_stage(Align(), align_in, block_size=256)
+    return walk, align_in, leg_in
+
+
+def _lengths(walk):
+    subj = walk.recording["subject"]
+    return ([subj["foot_length"], subj["shank_length"], subj["thigh_length"]],
+            np.array(subj["foot_sensor_offset"], float))
+
+
+def test_align_is_the_numpy_reference_whatever_the_blocks(noisy_walk):
+    walk, align_in, _ = noisy_walk
+    stage = Align()
+    out = run_stage(stage, align_in, block_size=256)
+    ref = align_reference(stage.cal_, align_in)
+    for p, want in ref.items():
+        got = out[p][1].values
+        assert got.shape == want.shape and np.array_equal(out[p][1].t_ns, align_in[p][1].t_ns)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.abs(ref["position"]).max() > 1.0  # the walk went somewhere
+    # unequal, misaligned blocks fed by hand: the same result, to the last bit
+    for sizes in ({"foot": 37, "shank": 101, "thigh": 8, "position": 500},
+                  {"foot": 4000, "shank": 1, "thigh": 263, "position": 64}):
+        by_hand = feed(Align(), align_in, sizes)
+        for p in ref:
+            assert np.array_equal(by_hand[p].t_ns, out[p][1].t_ns), (sizes, p)
+            assert np.array_equal(by_hand[p].values, out[p][1].values), (sizes, p)
+
+
+@pytest.mark.parametrize("params", [{}, {"heading": "fixed"}, {"side": "right"},
+                                    {"stance_speed": 0.2, "foot_sensor_offset": [0.1, 0.02, 0.0]}])
+def test_stickleg_is_the_numpy_reference_whatever_the_blocks(noisy_walk, params):
+    walk, _, leg_in = noisy_walk
+    lengths, offset = _lengths(walk)
+    if "foot_sensor_offset" in params:
+        offset = np.array(params["foot_sensor_offset"])
+    skel_ref, ang_ref = stickleg_reference(
+        leg_in, lengths, offset, stance_speed=params.get("stance_speed", 0.05),
+        heading=params.get("heading", "last_stance"), side=params.get("side", "left"))
+    out = run_stage(StickLeg(**params), leg_in, block_size=256, recording=walk.recording)
+    skel, ang = out["skeleton"][1].values, out["joint_angles"][1].values
+    np.testing.assert_allclose(skel, skel_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ang, ang_ref, rtol=0, atol=1e-12)
+    assert np.degrees(np.ptp(ang[:, 3])) > 40  # the knee flexes: a walk
+    t = leg_in["foot"][1].t_ns
+    assert np.array_equal(out["skeleton"][1].t_ns, t) and np.array_equal(out["joint_angles"][1].t_ns, t)
+    # one block, and unequal blocks fed by hand (the buffered path): the same, to the last bit
+    whole = run_stage(StickLeg(**params), leg_in, block_size=0, recording=walk.recording)
+    for sizes in ({"foot": 37, "shank": 101, "thigh": 8, "position": 500},
+                  {"foot": 1, "shank": 2, "thigh": 3, "position": 4000},
+                  {"foot": 300, "shank": 300, "thigh": 300, "position": 300}):
+        by_hand = feed(StickLeg(**params), leg_in, sizes, recording=walk.recording)
+        for port in ("skeleton", "joint_angles"):
+            for got in (by_hand[port], whole[port][1]):
+                assert np.array_equal(got.t_ns, t)
+                assert np.array_equal(got.values, out[port][1].values), (sizes, port)
+
+
+def test_stickleg_and_align_reject_inputs_off_the_grid(noisy_walk):
+    from gaitflow.block import Block
+    walk, align_in, leg_in = noisy_walk
+    bad = dict(leg_in)
+    info, b = bad["position"]
+    t = b.t_ns.copy()
+    t[1234] += 1  # one sample 1 ns off
+    bad["position"] = (info, Block(t, b.values))
+    for run in (lambda: run_stage(StickLeg(), bad, block_size=256, recording=walk.recording),
+                lambda: feed(StickLeg(), bad, {p: 256 for p in bad}, recording=walk.recording)):
+        with pytest.raises(RunError, match="input 'position' is not on the foot orientation's "
+                                           "time grid") as e:
+            run()
+        assert "gaitflow.sync" in str(e.value)
+    bad = dict(align_in)
+    info, b = bad["shank"]
+    t = b.t_ns.copy()
+    t[100] += 1  # in the standing period, before the calibration
+    bad["shank"] = (info, Block(t, b.values))
+    with pytest.raises(RunError, match="not on one time grid"):
+        feed(Align(), bad, {p: 256 for p in bad})
