@@ -9,6 +9,8 @@ heading's unit vector, see ``gaitflow_gait._kernels``), on noisy simulated walks
 recordings (starting or ending inside a stance or a swing), with strides outside the duration
 limits, whatever the block sizes, and on junk stance flags.
 """
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -411,6 +413,36 @@ def test_engine_chunk_sizes_equal_the_reference(noisy_walk):
 
 def test_contract_on_the_noisy_walk(noisy_walk):
     check_stage_contract(GaitParams, noisy_walk, chunk_sizes=(1, 7, 64, 1000))
+
+
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+XIMU3 = REAL / "xio_ximu3_lower_body"
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_real_recording_equals_the_reference(tmp_path, side):
+    """The x-IMU3 lower-body walk (50 Hz) through madgwick_ccd: the stick leg of the CCD and
+    the stance flags the pipeline wrote, into both implementations."""
+    if not XIMU3.exists():
+        pytest.skip(f"real recording not found: {XIMU3} (the team data folder "
+                    "../shared/data/real is not next to the project)")
+    import gaitflow_importers as gi
+    from gaitflow.io.mcapfile import read_recording
+    from gaitflow.runner import run_pipeline
+
+    rec, out = tmp_path / "lower_body.mcap", tmp_path / "out.mcap"
+    gi.import_recording("ximu3", XIMU3, rec, subject={
+        "height": 1.75, "shank_length": 0.43, "thigh_length": 0.43, "foot_length": 0.20,
+        "foot_sensor_offset": [0.08, 0.0, 0.05]})
+    run_pipeline(str(Path(__file__).resolve().parents[1] / "pipelines" / "madgwick_ccd.yaml"),
+                 input=str(rec), output=str(out), sets=[f"rec.side={side}",
+                                                        "stance.min_gap_s=0.1"])
+    s = read_recording(str(out)).streams
+    ins = {"skeleton": s["/ik/skeleton"], "joint_angles": s["/ik/joint_angles"],
+           "stance": s["/stance/stance"]}
+    for sizes in ((100000,), (1,), (7,)):
+        ref = compare(ins, sizes, what=f"{side}, sizes {sizes}")
+        assert n_rows(ref, "strides") >= 5
 
 
 # ----------------------------------------------------------------------------------------
