@@ -279,7 +279,8 @@ def assert_same_outputs(got, ref, what=""):
             assert gb.values.shape == rb.values.shape, f"{what} call {call} {port}"
             assert gb.t_ns.dtype == rb.t_ns.dtype and gb.values.dtype == rb.values.dtype
             dt = np.abs(gb.t_ns - rb.t_ns)
-            assert dt.max(initial=0) <= 1, f"{what} call {call} {port}: times differ by {dt.max()} ns"
+            assert dt.max(initial=0) <= 1, \
+                f"{what} call {call} {port}: times differ by {dt.max()} ns"
             np.testing.assert_allclose(gb.values, rb.values, rtol=1e-9, atol=1e-9,
                                        err_msg=f"{what} call {call} {port}")
 
@@ -457,7 +458,8 @@ def test_nan_foot_orientation_is_an_input_error(noisy_walk):
     ins = dict(noisy_walk, skeleton=(info, Block(sk.t_ns, v)))
     with pytest.raises(ValueError):
         drive(ReferenceGaitParams(), ins, (64,))
-    with pytest.raises(InputError, match="heel strike near t = .* is not a number"):
+    with pytest.raises(InputError,
+                       match=r"heel strike before the stance at t = 6\.27\d s is not a number"):
         drive(GaitParams(), ins, (64,))
 
 
@@ -469,7 +471,7 @@ def test_nan_toe_position_is_an_input_error(noisy_walk):
     ins = dict(noisy_walk, skeleton=(info, Block(sk.t_ns, v)))
     with pytest.raises(ValueError):
         drive(ReferenceGaitParams(), ins, (64,))
-    with pytest.raises(InputError, match="gait event near t = .* is not a number"):
+    with pytest.raises(InputError, match=r"toe off after the heel off at t = \d+\.\d+ s is not a"):
         drive(GaitParams(), ins, (64,))
 
 

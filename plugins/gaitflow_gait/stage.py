@@ -127,10 +127,11 @@ class GaitParams(Stage):
             raise ValueError(_GRID_MESSAGE)
         if status == K.EMPTY_STRIDE:
             raise ValueError("array of sample points is empty")  # as np.interp says
-        what = ("a heel strike" if status == K.BAD_HEEL_STRIKE else "a gait event")
+        what = ("the heel strike before the stance at" if status == K.BAD_HEEL_STRIKE else
+                "the toe off after the heel off at")
         raise InputError(
-            f"{self.name}: {what} near t = {t_bad:.3f} s is not a number: the skeleton has NaN "
-            "or infinite foot orientations or toe positions there", field="skeleton",
+            f"{self.name}: {what} t = {t_bad:.3f} s is not a number: the skeleton has NaN or "
+            "infinite foot orientations or toe positions there", field="skeleton",
             fix="check the orientation and IK stages upstream (a sensor dropout, or an "
                 "orientation filter that diverged)")
 
