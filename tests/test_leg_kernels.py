@@ -19,44 +19,51 @@ RNG = np.random.default_rng(20261212)
 ULP2 = 4.5e-16  # two units in the last place of an angle in [pi/2, pi]
 
 
-# --- array wrappers of the scalar kernels ------------------------------------------------------
-@njit(error_model="numpy")
-def _atan2(y, x):
-    out = np.empty(y.shape[0])
-    for i in range(y.shape[0]):
-        out[i] = K.atan2_nb(y[i], x[i])
-    return out
+# --- array wrappers of the scalar kernels, compiled as the stage compiles them: without and
+# with fused multiply-adds (the joint-angle loops contract, see _kernels) ------------------------
+def _wrappers(fastmath):
+    jit = njit(error_model="numpy", fastmath=fastmath)
+
+    @jit
+    def atan2(y, x):
+        out = np.empty(y.shape[0])
+        for i in range(y.shape[0]):
+            out[i] = K.atan2_nb(y[i], x[i])
+        return out
+
+    @jit
+    def asin(s):
+        out = np.empty(s.shape[0])
+        for i in range(s.shape[0]):
+            out[i] = K.asin_nb(s[i])
+        return out
+
+    @jit
+    def euler(q):
+        """(a, b, c) of euler_yxz_nb and, in column 3, a of euler_y_nb (the knee's)."""
+        out = np.empty((q.shape[0], 4))
+        for i in range(q.shape[0]):
+            a, b, c = K.euler_yxz_nb(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
+            out[i, 0] = a
+            out[i, 1] = b
+            out[i, 2] = c
+            out[i, 3] = K.euler_y_nb(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
+        return out
+
+    @jit
+    def half(fx, fy):
+        out = np.empty((fx.shape[0], 2))
+        for i in range(fx.shape[0]):
+            c, s = K.heading_half_nb(fx[i], fy[i])
+            out[i, 0] = c
+            out[i, 1] = s
+        return out
+    return atan2, asin, euler, half
 
 
-@njit(error_model="numpy")
-def _asin(s):
-    out = np.empty(s.shape[0])
-    for i in range(s.shape[0]):
-        out[i] = K.asin_nb(s[i])
-    return out
-
-
-@njit(error_model="numpy")
-def _euler(q):
-    out = np.empty((q.shape[0], 3))
-    for i in range(q.shape[0]):
-        a, b, c = K.euler_yxz_nb(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
-        out[i, 0] = a
-        out[i, 1] = b
-        out[i, 2] = c
-        if not (K.euler_y_nb(q[i, 0], q[i, 1], q[i, 2], q[i, 3]) == a or math.isnan(a)):
-            out[i, 0] = 99.0  # the knee's Y angle alone must be the same number
-    return out
-
-
-@njit(error_model="numpy")
-def _half(fx, fy):
-    out = np.empty((fx.shape[0], 2))
-    for i in range(fx.shape[0]):
-        c, s = K.heading_half_nb(fx[i], fy[i])
-        out[i, 0] = c
-        out[i, 1] = s
-    return out
+WRAPPERS = {"plain": _wrappers(False), "contract": _wrappers({"contract"})}
+_atan2, _asin, _euler, _half = WRAPPERS["plain"]
+FLAGS = pytest.mark.parametrize("flags", sorted(WRAPPERS))
 
 
 def _same_bits(a, b):
@@ -66,8 +73,10 @@ def _same_bits(a, b):
 
 
 # --- arctan2, arcsin ---------------------------------------------------------------------------
+@FLAGS
 @pytest.mark.parametrize("scale", ["unit", "wide", "tiny x"])
-def test_atan2_is_numpys_within_two_ulp(scale):
+def test_atan2_is_numpys_within_two_ulp(scale, flags):
+    _atan2 = WRAPPERS[flags][0]
     n = 200_000
     y, x = RNG.normal(size=n), RNG.normal(size=n)
     if scale == "wide":
@@ -81,7 +90,9 @@ def test_atan2_is_numpys_within_two_ulp(scale):
     assert np.array_equal(np.signbit(got), np.signbit(want))
 
 
-def test_atan2_special_values_are_numpys():
+@FLAGS
+def test_atan2_special_values_are_numpys(flags):
+    _atan2 = WRAPPERS[flags][0]
     v = np.array([0.0, -0.0, 1.0, -1.0, 0.5, -2.0, 1e-300, -1e-300, 5e-324, np.nan])
     y, x = (a.ravel() for a in np.meshgrid(v, v))
     assert _same_bits(_atan2(y, x), np.arctan2(y, x))
@@ -93,7 +104,9 @@ def test_atan2_special_values_are_numpys():
             assert np.abs(got - want).max() <= ULP2
 
 
-def test_asin_is_numpys_within_two_ulp():
+@FLAGS
+def test_asin_is_numpys_within_two_ulp(flags):
+    _asin = WRAPPERS[flags][1]
     s = np.concatenate([RNG.uniform(-1, 1, 200_000), 1 - RNG.uniform(0, 1e-6, 1000),
                         -1 + RNG.uniform(0, 1e-6, 1000), 1 - np.spacing(1.0) * np.arange(1, 9),
                         [1.0, -1.0, 0.0, -0.0, 1e-300, 0.5, -0.5]])
@@ -123,10 +136,12 @@ def _rot(a, b, c):
     return ry(a) @ rx(b) @ rz(c)
 
 
-def test_euler_yxz_matches_anatomy_and_rebuilds_the_rotation():
+@FLAGS
+def test_euler_yxz_matches_anatomy_and_rebuilds_the_rotation(flags):
+    _euler = WRAPPERS[flags][2]
     q = RNG.normal(size=(100_000, 4)) * RNG.uniform(0.1, 3.0, (100_000, 1))  # any norm
     got = _euler(q)
-    assert np.all(got[:, 0] != 99.0)  # the knee kernel agrees
+    knee, got = got[:, 3], got[:, :3]
     want = anatomy.euler_yxz(q)
     # the angles agree to rounding, amplified near gimbal lock (b -> +-90 deg, cos b -> 0,
     # where a and c are ill-conditioned); everywhere the rotation they give is the quaternion's
@@ -134,6 +149,7 @@ def test_euler_yxz_matches_anatomy_and_rebuilds_the_rotation():
     cos_b = np.sqrt(np.clip(1 - m[:, 1, 2] ** 2, 1e-30, 1))
     err = np.abs(got - want).max(axis=1)
     assert np.all(err <= 1e-15 + 1.5e-15 / cos_b), (err * cos_b).max()
+    assert np.all(np.abs(knee - got[:, 0]) <= 1e-15 + 1.5e-15 / cos_b)  # the knee's kernel
     assert err[cos_b > 0.5].max() < 2e-15
     assert np.abs(_rot(*got.T) - m).max() < 1e-13
     # exact gimbal lock (a and c are then rounding noise, here as in anatomy): the arcsin
@@ -144,12 +160,14 @@ def test_euler_yxz_matches_anatomy_and_rebuilds_the_rotation():
                         quat.from_axis_angle(np.broadcast_to([0.0, 0.0, 1.0], (len(c), 3)), c))
         w, x, y, z = lock.T
         assert np.any(sign * -(2 * (y * z - w * x)) > ((w * w + x * x) + y * y) + z * z)
-        got = _euler(lock)
+        got = _euler(lock)[:, :3]
         assert not np.isnan(got).any()
         np.testing.assert_allclose(got[:, 1], sign * np.pi / 2, atol=1e-7)
 
 
-def test_euler_yxz_zero_and_nan_give_nan_as_the_normalisation_does():
+@FLAGS
+def test_euler_yxz_zero_and_nan_give_nan_as_the_normalisation_does(flags):
+    _euler = WRAPPERS[flags][2]
     bad = np.array([[0.0, 0, 0, 0], [np.nan, 0, 0, 1], [np.inf, 0, 0, 0]])
     assert np.isnan(_euler(bad)).all()
     assert np.isnan(anatomy.euler_yxz(bad[:2])).all()

@@ -12,8 +12,8 @@
   a few units in the last place (< 1e-14 rad on gait data, ``tests/test_leg_kernels.py``):
   the inverse trigonometric functions are computed here (:func:`atan2_nb`, :func:`asin_nb`)
   so that the loops vectorise, the rotation matrices are not normalised
-  (:func:`euler_yxz_nb`), and the pelvis frame comes from the foot's direction without
-  angles (:func:`heading_half_nb`).
+  (:func:`euler_yxz_nb`), the pelvis frame comes from the foot's direction without
+  angles (:func:`heading_half_nb`), and the angle loops use fused multiply-adds.
 
 Arrays are float64 and C-contiguous; quaternions ``[w, x, y, z]``, lengths in m, angles in
 rad.  Everything compiles on first use and is cached on disk (``cache=True``).
@@ -97,9 +97,10 @@ _INV066 = 1.0 / 0.66
 @njit(cache=True, inline="always", error_model="numpy")
 def atan2_nb(y, x):  # pragma: no cover - compiled
     """``arctan2(y, x)`` [rad] without a library call, so that loops calling it vectorise;
-    within 2 units in the last place of numpy's (``tests/test_leg_kernels.py``), the same
-    signed zeros and multiples of pi/2 on the axes, NaN for NaN.  For finite arguments (an
-    infinite one gives NaN, unlike numpy).
+    within 2 units in the last place of numpy's (``tests/test_leg_kernels.py``; with or
+    without fused multiply-adds), the same signed zeros and multiples of pi/2 on the axes, NaN
+    for NaN.  For finite arguments (an infinite one gives NaN, unlike numpy).  Call it from
+    functions compiled with ``error_model="numpy"`` (0/0 is part of the computation).
 
     ``|y|`` and ``|x|`` are ordered, ``t = min/max`` (or ``(min - max)/(min + max)`` above
     0.66, which adds pi/4) goes through the Cephes rational, and the octant is restored as
@@ -214,6 +215,48 @@ N_WORK = 24 * _ST
 """Length of the scratch array of :func:`stickleg_block`."""
 
 
+# The joint-angle loops may contract a * b + c into fused multiply-adds (one rounding instead
+# of two, ~6 % faster): their results are not bit-identical to numpy's anyway.  Eq. 1 is not
+# contracted (bit-identical to stick_leg).
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _knee_ankle_tile(th, sh, f, m, msgn, work):  # pragma: no cover - compiled
+    """Knee flexion and the three ankle angles of the tile's ``m`` rows (flat thigh, shank,
+    foot quaternions ``th, sh, f``) into rows ``_A + 3 .. _A + 6`` of ``work``; ``msgn`` is
+    minus the side sign."""
+    for i in range(m):
+        k = 4 * i
+        tw, tx, ty, tz = th[k], th[k + 1], th[k + 2], th[k + 3]
+        sw, sx, sy, sz = sh[k], sh[k + 1], sh[k + 2], sh[k + 3]
+        w, x, y, z = mul_nb(tw, -tx, -ty, -tz, sw, sx, sy, sz)
+        work[(_A + 3) * _ST + i] = euler_y_nb(w, x, y, z)
+        w, x, y, z = mul_nb(sw, -sx, -sy, -sz, f[k], f[k + 1], f[k + 2], f[k + 3])
+        a, b, c = euler_yxz_nb(w, x, y, z)
+        work[(_A + 4) * _ST + i] = -a
+        work[(_A + 5) * _ST + i] = msgn * b
+        work[(_A + 6) * _ST + i] = msgn * c
+
+
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _hip_tile(th, m, sgn, msgn, work):  # pragma: no cover - compiled
+    """The three hip angles of the tile's ``m`` rows (pelvis frame in rows ``_PW``, ``_PZ`` of
+    ``work``, flat thigh quaternions ``th``) into rows ``_A .. _A + 2``."""
+    for i in range(m):
+        k = 4 * i
+        pw = work[_PW * _ST + i]
+        pz = work[_PZ * _ST + i]
+        tw, tx, ty, tz = th[k], th[k + 1], th[k + 2], th[k + 3]
+        # conj(p) * t for the upright p = (pw, 0, 0, pz): mul_nb without its products with
+        # the zero components (they add +-0 to the sums)
+        w = pw * tw + pz * tz
+        x = pw * tx + pz * ty
+        y = pw * ty - pz * tx
+        z = pw * tz - pz * tw
+        a, b, c = euler_yxz_nb(w, x, y, z)
+        work[_A * _ST + i] = -a
+        work[(_A + 1) * _ST + i] = sgn * b
+        work[(_A + 2) * _ST + i] = msgn * c
+
+
 @njit(cache=True, error_model="numpy")
 def stickleg_block(qf, qs, qt, pos, lengths, offset, origin, stance_speed, fixed, side_sign,
                    state, skel, ang, work):  # pragma: no cover - compiled
@@ -230,11 +273,11 @@ def stickleg_block(qf, qs, qt, pos, lengths, offset, origin, stance_speed, fixed
     three quaternions), ``ang`` (n, 7) the joint angles [rad] of
     :func:`gaitflow.anatomy.joint_angles`.  ``work`` (:data:`N_WORK`,) is scratch.
 
-    The block goes in tiles of :data:`TILE` rows through five loops: joints, stance and the
-    foot's heading (as its half-angle frame, :func:`heading_half_nb`); knee and ankle angles;
-    the heading held from the last stance (the only sequential loop); hip angles; and the
-    copy into the output rows.  All but the last two vectorise (scratch rows at constant
-    offsets, flat input rows, no library calls).
+    The block goes in tiles of :data:`TILE` rows through short loops: Eq. 1 and the foot's
+    heading (as its half-angle frame, :func:`heading_half_nb`); the foot sensor's speed; knee
+    and ankle angles; the heading held from the last stance; hip angles; the copy into the
+    output rows.  All but the last two (a select per row, and stores) vectorise: scratch rows
+    at constant offsets, flat input rows, no library calls.
     """
     f4, s4, t4, p6 = qf.reshape(-1), qs.reshape(-1), qt.reshape(-1), pos.reshape(-1)
     o24, o7 = skel.reshape(-1), ang.reshape(-1)
@@ -288,17 +331,7 @@ def stickleg_block(qf, qs, qt, pos, lengths, offset, origin, stance_speed, fixed
             vx, vy, vz = p[j + 3], p[j + 4], p[j + 5]
             work[_SPEED * _ST + i] = math.sqrt(vx * vx + vy * vy + vz * vz)
         # -- 2: knee (thigh -> shank) and ankle (shank -> foot)
-        for i in range(m):
-            k = 4 * i
-            tw, tx, ty, tz = th[k], th[k + 1], th[k + 2], th[k + 3]
-            sw, sx, sy, sz = sh[k], sh[k + 1], sh[k + 2], sh[k + 3]
-            w, x, y, z = mul_nb(tw, -tx, -ty, -tz, sw, sx, sy, sz)
-            work[(_A + 3) * _ST + i] = euler_y_nb(w, x, y, z)
-            w, x, y, z = mul_nb(sw, -sx, -sy, -sz, f[k], f[k + 1], f[k + 2], f[k + 3])
-            a, b, c = euler_yxz_nb(w, x, y, z)
-            work[(_A + 4) * _ST + i] = -a
-            work[(_A + 5) * _ST + i] = msgn * b
-            work[(_A + 6) * _ST + i] = msgn * c
+        _knee_ankle_tile(th, sh, f, m, msgn, work)
         # -- 3: the pelvis: heading of the last stance, held
         if fixed:
             for i in range(m):
@@ -312,21 +345,7 @@ def stickleg_block(qf, qs, qt, pos, lengths, offset, origin, stance_speed, fixed
                 work[_PW * _ST + i] = hc
                 work[_PZ * _ST + i] = hs
         # -- 4: hip (pelvis -> thigh)
-        for i in range(m):
-            k = 4 * i
-            pw = work[_PW * _ST + i]
-            pz = work[_PZ * _ST + i]
-            tw, tx, ty, tz = th[k], th[k + 1], th[k + 2], th[k + 3]
-            # conj(p) * t for the upright p = (pw, 0, 0, pz): mul_nb without its products
-            # with the zero components (they add +-0 to the sums)
-            w = pw * tw + pz * tz
-            x = pw * tx + pz * ty
-            y = pw * ty - pz * tx
-            z = pw * tz - pz * tw
-            a, b, c = euler_yxz_nb(w, x, y, z)
-            work[_A * _ST + i] = -a
-            work[(_A + 1) * _ST + i] = sgn * b
-            work[(_A + 2) * _ST + i] = msgn * c
+        _hip_tile(th, m, sgn, msgn, work)
         # -- 5: the output rows
         for i in range(m):
             o = 24 * i
