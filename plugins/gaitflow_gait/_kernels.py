@@ -10,10 +10,11 @@ the plain implementation's order of operations: numpy's pairwise sum for the mea
 its row-by-row sum for the mean ankle position, ``np.interp``'s search and slope formula,
 Python's slicing rules for the sample windows, the same clamping of fractional indices.
 
-Two quantities are computed by cheaper but mathematically identical formulas, so they agree
-with the plain implementation to rounding (1e-16 relative), not bit for bit; through the
-heel-strike times the outputs then differ by at most about 1e-11 relative (a 1-hour
-recording):
+The angles agree with the plain implementation to rounding (1e-16 relative), not bit for
+bit: arctangents come from the C library (``math.atan2``; numpy's vectorised ``arctan2``
+may differ in the last bit), and two quantities use cheaper, mathematically identical
+formulas (below).  Through the heel-strike times the outputs then differ by at most about
+1e-11 relative (a 1-hour recording):
 
 * the foot pitch ``arctan2(f_z, hypot(f_x, f_y))`` (``f`` the foot's X axis in the world) is
   ranked by its monotone surrogate ``f_z / sqrt(f_x^2 + f_y^2)`` to find the heel-strike
