@@ -562,10 +562,10 @@ def _np_mat(q):
     """Rotation matrices (n, 3, 3) of quaternion rows (normalised here)."""
     q = np.asarray(q, float)
     w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)],
-                    -2)
+    rows = [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
+    return np.stack([np.stack(r, -1) for r in rows], -2)
 
 
 def align_reference(cal, inputs):
@@ -657,7 +657,8 @@ def noisy_walk():
         nodes.append(Node(f"o_{s}", madgwick.Madgwick(beta=0.01, acc_gate=1.0,
                                                       bias_from_still=True, init_still_s=2.0),
                           {"imu": ("src", s)}))
-    nodes.append(Node("stance", detectors.StanceThreshold(min_gap_s=0.15), {"imu": ("src", "foot")}))
+    nodes.append(Node("stance", detectors.StanceThreshold(min_gap_s=0.15),
+                      {"imu": ("src", "foot")}))
     nodes.append(Node("path", zupt.Zupt(level_floor=True),
                       {"imu": ("src", "foot"), "orientation": ("o_foot", "orientation"),
                        "stance": ("stance", "stance")}))
@@ -709,7 +710,8 @@ def test_stickleg_is_the_numpy_reference_whatever_the_blocks(noisy_walk, params)
     np.testing.assert_allclose(ang, ang_ref, rtol=0, atol=1e-12)
     assert np.degrees(np.ptp(ang[:, 3])) > 40  # the knee flexes: a walk
     t = leg_in["foot"][1].t_ns
-    assert np.array_equal(out["skeleton"][1].t_ns, t) and np.array_equal(out["joint_angles"][1].t_ns, t)
+    for port in ("skeleton", "joint_angles"):
+        assert np.array_equal(out[port][1].t_ns, t)
     # one block, and unequal blocks fed by hand (the buffered path): the same, to the last bit
     whole = run_stage(StickLeg(**params), leg_in, block_size=0, recording=walk.recording)
     for sizes in ({"foot": 37, "shank": 101, "thigh": 8, "position": 500},

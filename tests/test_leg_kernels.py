@@ -4,7 +4,6 @@ against the numpy definitions they replace (``apply_calibration``, ``quat.rotate
 against numpy's ``arctan2``/``arcsin``, on random, special and simulated-gait values."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
