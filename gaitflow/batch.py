@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, ClassVar, Iterable, Sequence
 
+from .engine import DEFAULT_BLOCK_SIZE
 from .errors import GaitflowError, InputError, PipelineError
 
 #: The per-foot numbers copied from the run summary into ``batch_summary.csv`` (SI units).
@@ -463,7 +464,7 @@ def _now() -> str:
 def run_batch(pipeline: str, inputs: Sequence[str], out_dir: str | os.PathLike[str], *,
               executor: str | BatchExecutor = "local", sets: Sequence[str] = (),
               variant: str | None = None, plugin_paths: Sequence[str] = (),
-              resume: bool = True, fail_fast: bool = False, block_size: int = 1024,
+              resume: bool = True, fail_fast: bool = False, block_size: int = DEFAULT_BLOCK_SIZE,
               extras: Sequence[dict[str, str]] | None = None,
               on_result: Callable[[dict[str, Any], int, int], None] | None = None
               ) -> BatchReport:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .engine import Engine, Graph, Node, SinkSpec
+from .engine import DEFAULT_BLOCK_SIZE, Engine, Graph, Node, SinkSpec
 from .errors import GaitflowError
 from .pipeline import build_graph, load_pipeline
 from .registry import Registry, get_registry
@@ -110,7 +110,7 @@ def merge_graphs(graphs: dict[str, Graph]) -> tuple[Graph, dict[str, dict[str, s
 
 
 def compare(specs: list[VariantSpec], *, input: str | None = None,
-            plugin_paths: list[str] | None = None, block_size: int = 1024,
+            plugin_paths: list[str] | None = None, block_size: int = DEFAULT_BLOCK_SIZE,
             registry: Registry | None = None) -> ComparisonResult:
     if len(specs) < 1:
         raise GaitflowError("nothing to compare", fix="give two pipelines, --variants or "

@@ -150,6 +150,13 @@ class _Inbox:
         return out
 
 
+DEFAULT_BLOCK_SIZE = 16384
+"""Samples per source block in file runs (``gaitflow run``/``compare``/``batch``): 64 s at
+256 Hz.  Results do not depend on it (the chunk-invariance contract); the per-block work of
+the engine, the sinks and the Foxglove encoder does: an hour of the bundled chain costs about
+0.6 s more at 4096 than at 8192 (``docs/benchmarks.md``).  Memory per block is a few MB."""
+
+
 class Engine:
     """Runs one graph. Use :func:`run_graph` unless you need the pieces."""
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from .engine import Engine, Graph, RunResult, SinkSpec
+from .engine import DEFAULT_BLOCK_SIZE, Engine, Graph, RunResult, SinkSpec
 from .errors import GaitflowError, InputError
 from .pipeline import build_graph, load_pipeline
 from .pipeline.spec import Pipeline
@@ -79,7 +79,7 @@ def prepare_graph(path: str, *, input: str | None = None, output: str | None = N
 
 def run_pipeline(path: str, *, input: str | None = None, output: str | None = None,
                  sets: list[str] | None = None, variant: str | None = None,
-                 plugin_paths: list[str] | None = None, block_size: int = 4096,
+                 plugin_paths: list[str] | None = None, block_size: int = DEFAULT_BLOCK_SIZE,
                  progress: Callable[[float], None] | None = None,
                  registry: Registry | None = None, live: bool = False) -> RunOutcome:
     graph, pl, inp, out = prepare_graph(path, input=input, output=output, sets=sets,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..engine import DEFAULT_BLOCK_SIZE
 from . import EXIT_OK, EXIT_RUN_FAILURE, add_plugins_option
 
 
@@ -34,8 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "resolved pipeline from the same input (default: on)")
     p.add_argument("--fail-fast", action="store_true",
                    help="stop submitting recordings after the first failure")
-    p.add_argument("--block-size", type=int, default=1024,
-                   help="processing block size in samples (results do not depend on it)")
+    p.add_argument("--block-size", type=int, default=DEFAULT_BLOCK_SIZE,
+                   help="processing block size in samples (default 64 s at 256 Hz; results do not "
+                        "depend on it)")
     p.add_argument("--quiet", "-q", action="store_true", help="print nothing but errors")
     add_plugins_option(p)
     p.set_defaults(func=run)

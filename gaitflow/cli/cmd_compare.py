@@ -6,6 +6,7 @@ import csv
 import math
 from pathlib import Path
 
+from ..engine import DEFAULT_BLOCK_SIZE
 from . import add_plugins_option
 
 
@@ -22,7 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="ID.PARAM=VALUE")
     p.add_argument("--output", "-o", help="folder for comparison.csv, stage_times.csv and "
                                           "plots")
-    p.add_argument("--block-size", type=int, default=1024)
+    p.add_argument("--block-size", type=int, default=DEFAULT_BLOCK_SIZE,
+                   help="processing block size in samples (results do not depend on it)")
     add_plugins_option(p)
     p.set_defaults(func=run)
 

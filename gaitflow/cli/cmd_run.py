@@ -5,6 +5,7 @@ import argparse
 import json
 import sys
 
+from ..engine import DEFAULT_BLOCK_SIZE
 from . import add_plugins_option
 
 
@@ -19,8 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="ID.PARAM=VALUE",
                    help="override a parameter (repeatable)")
     p.add_argument("--variant", help="run a named variant of the pipeline")
-    p.add_argument("--block-size", type=int, default=4096,
-                   help="processing block size in samples (results do not depend on it)")
+    p.add_argument("--block-size", type=int, default=DEFAULT_BLOCK_SIZE,
+                   help="processing block size in samples (default 64 s at 256 Hz; results do not "
+                        "depend on it)")
     p.add_argument("--live", action="store_true",
                    help="the source is a live stream: refuse stages that need the whole "
                         "recording, flush outputs as they come")
