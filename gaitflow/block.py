@@ -72,8 +72,13 @@ def concat(blocks: Sequence[Block], stype: StreamType | None = None) -> Block:
 def regular_times(n: int, rate_hz: float, first_index: int = 0, t0_ns: int = 0) -> np.ndarray:
     """Timestamps (int64 ns) of samples ``first_index .. first_index+n-1`` at ``rate_hz``:
     ``t0_ns + round(i * 1e9 / rate_hz)`` (the time base of every regular stream)."""
+    period = 1e9 / rate_hz
+    if period == int(period) and (first_index + n) * period < 2.0 ** 53:
+        # an integer number of ns (256 Hz, 100 Hz, ...): the float formula is exact there, so
+        # integer arithmetic gives the same times in a third of the passes
+        return t0_ns + np.arange(first_index, first_index + n, dtype=np.int64) * int(period)
     i = np.arange(first_index, first_index + n, dtype=np.float64)
-    return t0_ns + np.round(i * (1e9 / rate_hz)).astype(np.int64)
+    return t0_ns + np.round(i * period).astype(np.int64)
 
 
 def block_from_rate(values: np.ndarray, rate_hz: float, first_index: int = 0,

@@ -112,3 +112,17 @@ def test_batch_stage_gets_everything_once():
     out = run_stage(Total(), {"x": (info, blk)}, block_size=7)
     assert calls == [300]
     np.testing.assert_allclose(out["y"][1].values[0, 0], blk.values.sum())
+
+
+@pytest.mark.parametrize("rate", [256.0, 100.0, 1000.0, 60.0, 120.0, 398.3, 0.5])
+@pytest.mark.parametrize("first", [0, 1, 12_345, 10**9])
+@pytest.mark.parametrize("t0", [0, -7, 10**12])
+def test_regular_times_is_the_documented_formula(rate, first, t0):
+    """t0 + round(i * 1e9 / rate) in float64, whichever path computes it (integer periods use
+    integer arithmetic)."""
+    from gaitflow.block import regular_times
+
+    i = np.arange(first, first + 700, dtype=np.float64)
+    want = t0 + np.round(i * (1e9 / rate)).astype(np.int64)
+    got = regular_times(700, rate, first, t0)
+    assert got.dtype == np.int64 and np.array_equal(got, want)
