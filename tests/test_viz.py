@@ -1165,3 +1165,223 @@ def test_simulated_walk_truth_in_foxglove(tmp_path):
     layout = json.loads(att[VizEncoder.LAYOUT_ATTACHMENT].data)
     assert layout_topics(layout) <= set(msgs)
     _check_layout_panels(layout, set(msgs))
+
+
+# ------------------------------------------------------------------------------------------
+# exact output bytes, pinned
+# ------------------------------------------------------------------------------------------
+class _CaptureWriter:
+    """An MCAP writer stand-in with ``add_messages_bulk`` that keeps, per channel, every
+    message as ``(log_time, sequence, payload)`` in the order written."""
+
+    def __init__(self) -> None:
+        self.topics: dict[int, str] = {}
+        self.msgs: dict[str, list[tuple[int, int, bytes]]] = {}
+        self._n = 0
+
+    def register_schema(self, name, encoding, data) -> int:
+        self._n += 1
+        return self._n
+
+    def register_channel(self, topic, message_encoding, schema_id, metadata=None) -> int:
+        self._n += 1
+        self.topics[self._n] = topic
+        self.msgs[topic] = []
+        return self._n
+
+    def add_messages_bulk(self, channel_id, log_times, payloads, publish_times=None,
+                          sequence_start=0) -> None:
+        assert publish_times is None
+        out = self.msgs[self.topics[channel_id]]
+        lt = np.asarray(log_times, np.int64).tolist()
+        if isinstance(payloads, np.ndarray):
+            assert payloads.dtype == np.uint8 and payloads.ndim == 2 and len(payloads) == len(lt)
+            rows = [r.tobytes() for r in payloads]
+        else:
+            rows = [bytes(p) for p in payloads]
+        out += [(t, (sequence_start + i) & 0xFFFFFFFF, d)
+                for i, (t, d) in enumerate(zip(lt, rows))]
+
+    def add_attachment(self, **kw) -> None:
+        pass
+
+
+def _pinned_streams():
+    """Both legs of a 40 s simulated walk with every derived type, a shank that stretches
+    (geometry re-sent by tolerance), stretches of NaN joints and quaternions, and segment
+    orientations taken from the skeleton."""
+    from gaitflow.types import SEGMENT_ORIENTATION
+
+    streams = dict(stick_walk(40.0, prefix="/w"))
+    info, blk = streams["/w/right/skeleton"]
+    st = info.type
+    v = blk.values.copy()
+    t_s = (blk.t_ns - blk.t_ns[0]) * 1e-9
+    knee, ankle, toe = (st.index(f"{j}_x") for j in ("knee", "ankle", "toe"))
+    d = v[:, ankle:ankle + 3] - v[:, knee:knee + 3]
+    grow = (0.002 * np.sin(t_s) / np.linalg.norm(d, axis=1))[:, None]
+    v[:, ankle:ankle + 3] += grow * d
+    v[:, toe:toe + 3] += grow * d
+    v[1000:1090, ankle:ankle + 3] = np.nan
+    q = st.index("foot_qw")
+    v[3000:3013, q:q + 4] = np.nan
+    v[5000:5004, q:q + 4] = 0.0
+    streams["/w/right/skeleton"] = (info, Block(blk.t_ns, v))
+    linfo, lblk = streams["/w/left/skeleton"]
+    qs = lblk.values[:, st.index("thigh_qw"):st.index("thigh_qw") + 4]
+    streams["/w/left/thigh_orientation"] = (
+        StreamInfo(SEGMENT_ORIENTATION, 256.0, segment="thigh", side="left"),
+        Block(lblk.t_ns, qs.copy()))
+    return streams
+
+
+def _viz_digests(streams, step: int, encoder=VizEncoder, **opts) -> dict[str, tuple[int, str]]:
+    """{derived topic: (messages, sha256 of their log times, sequence numbers and bytes in
+    write order)} of ``encoder`` fed ``step``-row blocks, time-interleaved like the sink."""
+    w = _CaptureWriter()
+    enc = encoder(w, **opts)
+    for t, (info, _) in streams.items():
+        enc.add_stream(t, info)
+    pieces = sorted((int(b.t_ns[k]), t, k) for t, (_, b) in streams.items()
+                    for k in range(0, len(b), step))
+    for _, t, k in pieces:
+        enc.write(t, streams[t][1].slice(k, k + step))
+    enc.finish()
+    out = {}
+    for topic, msgs in w.msgs.items():
+        h = hashlib.sha256()
+        for lt, seq, data in msgs:
+            h.update(struct.pack("<QII", lt, seq, len(data)) + data)
+        out[topic] = (len(msgs), h.hexdigest()[:16])
+    return out
+
+
+# written by gaitflow/io/viz.py as of commit 05a2c8e (before the compiled message fills);
+# a change here means the derived bytes changed (or gaitflow_viz.synthetic.stick_walk did)
+_PINNED = {
+    (300, 'final'): {
+        '/tf': (2388, '0fde310311c04d64'),
+        '/viz/w/left/events': (73, 'a715a9f723d897bf'),
+        '/viz/w/left/foot_path': (10, 'c40248ed9085811a'),
+        '/viz/w/left/foot_position': (1280, 'd337110ba2a527e4'),
+        '/viz/w/left/foot_trail': (799, 'a18f7e86396c4b70'),
+        '/viz/w/left/gait_cycle': (36, '1af060faa1c4fb0a'),
+        '/viz/w/left/joint_angles': (1280, '3b4d8bc4af1fd3b4'),
+        '/viz/w/left/skeleton': (40, '5153ebb853f3f8c4'),
+        '/viz/w/left/stance': (297, '9b615847738d3222'),
+        '/viz/w/left/strides': (36, '422d7abaad09e141'),
+        '/viz/w/right/events': (72, '4d172e9b66741fa3'),
+        '/viz/w/right/foot_path': (10, '91d083b38a60e2ec'),
+        '/viz/w/right/foot_position': (1280, '8e33556e126058de'),
+        '/viz/w/right/foot_trail': (792, '13a52244ce82ac51'),
+        '/viz/w/right/gait_cycle': (35, 'f02d361cc702679b'),
+        '/viz/w/right/joint_angles': (1280, 'a8955e4067a42012'),
+        '/viz/w/right/skeleton': (413, 'cf710a22352119c4'),
+        '/viz/w/right/stance': (299, '84172408ea5d8e2b'),
+        '/viz/w/right/strides': (35, 'b50871191b90a399'),
+    },
+    (4096, 'all'): {
+        '/tf': (2388, '0b6b3cc5ef719780'),
+        '/viz/w/left/events': (73, 'a715a9f723d897bf'),
+        '/viz/w/left/foot_path': (10, 'c40248ed9085811a'),
+        '/viz/w/left/foot_position': (1280, 'd337110ba2a527e4'),
+        '/viz/w/left/foot_trail': (799, 'a18f7e86396c4b70'),
+        '/viz/w/left/gait_cycle': (36, '1af060faa1c4fb0a'),
+        '/viz/w/left/joint_angles': (1280, '3b4d8bc4af1fd3b4'),
+        '/viz/w/left/position': (1280, '09d9c7acac7aa2ee'),
+        '/viz/w/left/position_path': (10, 'c40248ed9085811a'),
+        '/viz/w/left/skeleton': (40, '5153ebb853f3f8c4'),
+        '/viz/w/left/stance': (297, '9b615847738d3222'),
+        '/viz/w/left/stance_intervals': (72, '442668422d54fed8'),
+        '/viz/w/left/strides': (36, '422d7abaad09e141'),
+        '/viz/w/left/thigh_orientation': (1280, '2e617d9da3295424'),
+        '/viz/w/right/events': (72, '4d172e9b66741fa3'),
+        '/viz/w/right/foot_path': (10, '91d083b38a60e2ec'),
+        '/viz/w/right/foot_position': (1280, '8e33556e126058de'),
+        '/viz/w/right/foot_trail': (792, '13a52244ce82ac51'),
+        '/viz/w/right/gait_cycle': (35, 'f02d361cc702679b'),
+        '/viz/w/right/joint_angles': (1280, 'a8955e4067a42012'),
+        '/viz/w/right/position': (1280, 'de4f54180428b778'),
+        '/viz/w/right/position_path': (10, '58c89fe0149a52c3'),
+        '/viz/w/right/skeleton': (413, 'cf710a22352119c4'),
+        '/viz/w/right/stance': (299, '84172408ea5d8e2b'),
+        '/viz/w/right/stance_intervals': (72, '62d910237d148c2e'),
+        '/viz/w/right/strides': (35, 'b50871191b90a399'),
+    },
+    (37, 'all'): {
+        '/tf': (2388, '3456b8853dd83013'),
+        '/viz/w/left/events': (73, 'a715a9f723d897bf'),
+        '/viz/w/left/foot_path': (10, 'c40248ed9085811a'),
+        '/viz/w/left/foot_position': (1280, 'd337110ba2a527e4'),
+        '/viz/w/left/foot_trail': (799, 'a18f7e86396c4b70'),
+        '/viz/w/left/gait_cycle': (36, '1af060faa1c4fb0a'),
+        '/viz/w/left/joint_angles': (1280, '3b4d8bc4af1fd3b4'),
+        '/viz/w/left/position': (1280, '09d9c7acac7aa2ee'),
+        '/viz/w/left/position_path': (10, 'c40248ed9085811a'),
+        '/viz/w/left/skeleton': (40, '5153ebb853f3f8c4'),
+        '/viz/w/left/stance': (297, '9b615847738d3222'),
+        '/viz/w/left/stance_intervals': (72, '442668422d54fed8'),
+        '/viz/w/left/strides': (36, '422d7abaad09e141'),
+        '/viz/w/left/thigh_orientation': (1280, '2e617d9da3295424'),
+        '/viz/w/right/events': (72, '4d172e9b66741fa3'),
+        '/viz/w/right/foot_path': (10, '91d083b38a60e2ec'),
+        '/viz/w/right/foot_position': (1280, '8e33556e126058de'),
+        '/viz/w/right/foot_trail': (792, '13a52244ce82ac51'),
+        '/viz/w/right/gait_cycle': (35, 'f02d361cc702679b'),
+        '/viz/w/right/joint_angles': (1280, 'a8955e4067a42012'),
+        '/viz/w/right/position': (1280, 'de4f54180428b778'),
+        '/viz/w/right/position_path': (10, '58c89fe0149a52c3'),
+        '/viz/w/right/skeleton': (413, 'cf710a22352119c4'),
+        '/viz/w/right/stance': (299, '84172408ea5d8e2b'),
+        '/viz/w/right/stance_intervals': (72, '62d910237d148c2e'),
+        '/viz/w/right/strides': (35, 'b50871191b90a399'),
+    },
+}
+
+
+_PINNED_COMMIT = "05a2c8e"
+
+
+@pytest.mark.parametrize("step,select", list(_PINNED))
+def test_derived_message_bytes_are_pinned(step, select):
+    """Every derived message (log time, sequence number, bytes, order per channel) of a fixed
+    simulated walk, fed in blocks of 37, 300 and 4096 rows, is what the encoder of commit
+    05a2c8e wrote: faster encoding must not change one byte."""
+    got = _viz_digests(_pinned_streams(), step, select=select)
+    assert got == _PINNED[(step, select)]
+
+
+def _committed_viz(commit: str):
+    """gaitflow/io/viz.py as of ``commit`` (from git), or None without git or history."""
+    import importlib.util
+    import tempfile
+
+    try:
+        src = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:gaitflow/io/viz.py"],
+                             capture_output=True, text=True, check=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    path = Path(tempfile.mkdtemp(prefix="gaitflow-viz-")) / "_viz_pinned.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location("gaitflow.io._viz_pinned", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_derived_message_bytes_equal_the_committed_encoder_on_other_input():
+    """On input the pinned digests do not cover (other block sizes and rates, a non-default
+    geometry tolerance, one leg fed whole), the messages equal, byte for byte, those of the
+    encoder of commit 05a2c8e loaded from git."""
+    old = _committed_viz(_PINNED_COMMIT)
+    if old is None:
+        pytest.skip(f"git history with commit {_PINNED_COMMIT} is not available")
+    streams = _pinned_streams()
+    cases = [(1000, dict(select="all", scene_rate_hz=60.0, plot_rate_hz=100.0,
+                         geometry_tol_m=5e-4, path_rate_hz=1.0, path_max_points=40)),
+             (len(streams["/w/left/skeleton"][1]), {}), (129, dict(trail_s=0.7))]
+    for step, opts in cases:
+        new = _viz_digests(streams, step, **opts)
+        assert new == _viz_digests(streams, step, old.VizEncoder, **opts), \
+            f"block size {step}, options {opts}"
