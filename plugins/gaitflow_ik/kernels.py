@@ -74,7 +74,7 @@ __all__ = ["swing_twist_nb", "spline_eval_nb", "spline_eval_array", "ball_angles
            "pelvis_heading_nb", "stance_heading_nb", "ccd_stage_nb", "fast_offset",
            "hinge_angle_nb", "TWO_PI", "STALL_M", "P_AXIS", "P_E1", "P_E2", "P_SIDE",
            "P_TW_LO", "P_TW_HI", "P_N", "P_BREAKS", "N_FAST", "FAST_MARGIN", "HEADINGS",
-           "DIAG", "N_WORK"]
+           "DIAG", "N_WORK", "CHUNK"]
 
 TWO_PI = 2.0 * math.pi
 P_AXIS, P_E1, P_E2, P_SIDE, P_TW_LO, P_TW_HI, P_N, P_BREAKS = 0, 3, 6, 9, 10, 11, 12, 13
@@ -114,6 +114,20 @@ def _borrow(typingctx, arr):  # pragma: no cover - compiled
         return dst._getvalue()
 
     return arr(arr), codegen
+
+
+@intrinsic
+def _sel(typingctx, cond, a, b):  # pragma: no cover - compiled
+    """``a if cond else b`` for floats as one ``select`` instruction, without a branch: the
+    loop of :func:`_fast_rows` stays free of control flow, so the compiler vectorises it."""
+    if not (isinstance(cond, types.Boolean) and isinstance(a, types.Float) and
+            isinstance(b, types.Float)):
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.select(args[0], args[1], args[2])
+
+    return types.float64(cond, types.float64, types.float64), codegen
 
 
 # --------------------------------------------------------------------------------------------
@@ -868,10 +882,192 @@ def stance_heading_nb(ankle, foot_q, t_ns, state, t_prev, stance_speed):  # prag
 # --------------------------------------------------------------------------------------------
 # the whole stage, three passes per block
 # --------------------------------------------------------------------------------------------
-N_WORK = 10
-"""Columns of the per-frame scratch of :func:`ccd_stage_nb`: valid flag, pelvis w and z, the
-warm-start knee angle (:func:`_hinge0`: angle, clamped, cos and sin of its half) and the
-closed-form first knee step (:func:`_knee_analytic`: angle, cos, sin)."""
+CHUNK = 256
+"""Frames per chunk of :func:`ccd_stage_nb` (its scratch holds one chunk, columns as rows)."""
+_X_ROWS = 28
+"""Rows of the input part of the scratch: target xyz, hip xyz, the raw foot, shank and thigh
+quaternions, pelvis w and z, the warm-start knee (:func:`_hinge0`: angle, clamped, cos and sin
+of its half), the closed-form first knee step (:func:`_knee_analytic`: angle, cos, sin) and
+the valid flag."""
+_R_ROWS = 29
+"""Rows of the result part of the scratch (:func:`_fast_rows`)."""
+N_WORK = _X_ROWS + _R_ROWS
+"""Rows of the scratch of :func:`ccd_stage_nb`: ``work`` is (N_WORK, :data:`CHUNK`)."""
+
+
+@njit(cache=True, inline="always")
+def _fast_consts(p):  # pragma: no cover - compiled
+    """The constants of :func:`surely_inside_nb` for a packed ball joint as a tuple: axis,
+    e1, e2, side sign, the 8 octant bounds and the two half-twist tangents (bounds that
+    never accept when ``p`` has none)."""
+    n = int(p[P_N])
+    f = P_BREAKS + 1 + 5 * n
+    if p.shape[0] >= f + N_FAST:
+        t = (p[f], p[f + 1], p[f + 2], p[f + 3], p[f + 4], p[f + 5], p[f + 6], p[f + 7],
+             p[f + 8], p[f + 9])
+    else:
+        t = (-1.0, -1.0, -1.0, -1.0, -1.0, -1.0, -1.0, -1.0, 1.0, -1.0)
+    return (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9]) + t
+
+
+@njit(cache=True, inline="always")
+def _inside_bf(qw, qx, qy, qz, k):  # pragma: no cover - compiled
+    """:func:`surely_inside_nb` without branches (the same operations, so the same decision),
+    with the constants ``k`` of :func:`_fast_consts`: for the vectorised loop."""
+    ax, ay, az = k[0], k[1], k[2]
+    d = qx * ax + qy * ay + qz * az
+    neg = qw < 0.0
+    w = _sel(neg, -qw, qw)
+    d = _sel(neg, -d, d)
+    ok = (w > 1e-6) & (d > k[18] * w) & (d < k[19] * w)
+    ux, uy, uz = rotate_nb(qw, qx, qy, qz, ax, ay, az)
+    c = ux * ax + uy * ay + uz * az
+    cx = ay * uz - az * uy
+    cy = az * ux - ax * uz
+    cz = ax * uy - ay * ux
+    s2 = cx * cx + cy * cy + cz * cz
+    xe = ux * k[3] + uy * k[4] + uz * k[5]
+    ye = (ux * k[6] + uy * k[7] + uz * k[8]) * k[9]
+    neg_y = ye < 0.0
+    odd = neg_y != (xe < 0.0)
+    ay_ = abs(ye)
+    ax_ = abs(xe)
+    half = ((ay_ < ax_) & odd) | ((ay_ > ax_) & ~odd)
+    # the octant's bound k[10 + 2 quad + half], quad = 2 neg_y + odd, as selects
+    t_even = _sel(neg_y, _sel(half, k[15], k[14]), _sel(half, k[11], k[10]))
+    t_odd = _sel(neg_y, _sel(half, k[17], k[16]), _sel(half, k[13], k[12]))
+    t = _sel(odd, t_odd, t_even)
+    return ok & (c > 0.0) & (s2 <= t * (c * c))
+
+
+@njit(cache=True, inline="always")
+def _unit_bf(w, x, y, z):  # pragma: no cover - compiled
+    """:func:`_unit` without branches."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    use = (n > 0.0) & (abs(n - 1.0) > 1e-15)
+    return _sel(use, w / n, w), _sel(use, x / n, x), _sel(use, y / n, y), _sel(use, z / n, z)
+
+
+@njit(cache=True, inline="always")
+def _align_bf(qw, qx, qy, qz, rw, rx, ry, rz):  # pragma: no cover - compiled
+    """:func:`_align` without branches; also returns whether ``q`` was negated."""
+    neg = qw * rw + qx * rx + qy * ry + qz * rz < 0.0
+    return _sel(neg, -qw, qw), _sel(neg, -qx, qx), _sel(neg, -qy, qy), _sel(neg, -qz, qz), neg
+
+
+@njit(cache=True, error_model="numpy")
+def _fast_rows(X, R, m, lf, ls, lt, hk, ak, tol, max_iter):  # pragma: no cover - compiled
+    """The common case of the CCD of :func:`ccd_stage_nb` (knee step analytic, warm start
+    from the measured orientations) for frames ``0..m-1`` of a chunk, one loop without
+    branches or calls that the compiler vectorises: the same operations as
+    :func:`_ccd_start`, :func:`_ccd_iterate` and :func:`_ccd_finish`, so the same values.
+
+    ``X`` (flat, rows of :data:`CHUNK`; a constant row length lets the compiler see that
+    the rows do not overlap) holds the inputs (:data:`_X_ROWS`), ``R`` receives the
+    result rows of :func:`_ccd_finish` (0..25), whether the foot still needs the exact
+    ankle clamp (26), whether the frame needs the general code (27: a hip limit binds, the
+    hip step is degenerate or a second iteration would run) and whether the shank was
+    negated by the sign alignment (28).  ``hk``, ``ak``: :func:`_fast_consts` of the hip and
+    the ankle."""
+    for i in range(m):
+        gx, gy, gz = X[i], X[1 * CHUNK + i], X[2 * CHUNK + i]
+        hx, hy, hz = X[3 * CHUNK + i], X[4 * CHUNK + i], X[5 * CHUNK + i]
+        f0w, f0x, f0y, f0z = _unit_bf(X[6 * CHUNK + i], X[7 * CHUNK + i], X[8 * CHUNK + i], X[9 * CHUNK + i])
+        s0w, s0x, s0y, s0z = _unit_bf(X[10 * CHUNK + i], X[11 * CHUNK + i], X[12 * CHUNK + i],
+                                   X[13 * CHUNK + i])
+        t0w, t0x, t0y, t0z = _unit_bf(X[14 * CHUNK + i], X[15 * CHUNK + i], X[16 * CHUNK + i],
+                                   X[17 * CHUNK + i])
+        pw = X[18 * CHUNK + i]
+        px = 0.0
+        py = 0.0
+        pz = X[19 * CHUNK + i]
+        phi0, pc0, ch0, sh0 = X[20 * CHUNK + i], X[21 * CHUNK + i], X[22 * CHUNK + i], X[23 * CHUNK + i]
+        phi1, ch1, sh1 = X[24 * CHUNK + i], X[25 * CHUNK + i], X[26 * CHUNK + i]
+        # start (_ccd_start): the thigh inside the hip limits, the leg
+        rw, rx, ry, rz = mul_nb(pw, -px, -py, -pz, t0w, t0x, t0y, t0z)
+        in0 = _inside_bf(rw, rx, ry, rz, hk)
+        kx, ky, kz = _knee_pos(hx, hy, hz, t0w, t0x, t0y, t0z, lt)
+        s1w, s1x, s1y, s1z, e0x, e0y, e0z = _shank_ankle(t0w, t0x, t0y, t0z, ch0, sh0, kx,
+                                                         ky, kz, ls)
+        err0 = math.sqrt((e0x - gx) ** 2 + (e0y - gy) ** 2 + (e0z - gz) ** 2)
+        # iteration 1, knee step (closed form)
+        s2w, s2x, s2y, s2z, e1x, e1y, e1z = _shank_ankle(t0w, t0x, t0y, t0z, ch1, sh1, kx,
+                                                         ky, kz, ls)
+        err1 = math.sqrt((e1x - gx) ** 2 + (e1y - gy) ** 2 + (e1z - gz) ** 2)
+        # hip step (from_two_vectors_nb, its ordinary case)
+        ux, uy, uz = e1x - hx, e1y - hy, e1z - hz
+        vx, vy, vz = gx - hx, gy - hy, gz - hz
+        nu = math.sqrt(ux * ux + uy * uy + uz * uz)
+        nv = math.sqrt(vx * vx + vy * vy + vz * vz)
+        w = nu * nv + ux * vx + uy * vy + uz * vz
+        x = uy * vz - uz * vy
+        y = uz * vx - ux * vz
+        z = ux * vy - uy * vx
+        degenerate = (nu < _EPS) | (nv < _EPS) | (w < 1e-9 * nu * nv)
+        nn = math.sqrt(w * w + x * x + y * y + z * z)
+        qw, qx, qy, qz = w / nn, x / nn, y / nn, z / nn
+        t2w, t2x, t2y, t2z = mul_nb(qw, qx, qy, qz, t0w, t0x, t0y, t0z)
+        nq = math.sqrt(t2w * t2w + t2x * t2x + t2y * t2y + t2z * t2z)
+        t2w, t2x, t2y, t2z = t2w / nq, t2x / nq, t2y / nq, t2z / nq
+        rw, rx, ry, rz = mul_nb(pw, -px, -py, -pz, t2w, t2x, t2y, t2z)
+        in2 = _inside_bf(rw, rx, ry, rz, hk)
+        k2x, k2y, k2z = _knee_pos(hx, hy, hz, t2w, t2x, t2y, t2z, lt)
+        s3w, s3x, s3y, s3z, e2x, e2y, e2z = _shank_ankle(t2w, t2x, t2y, t2z, ch1, sh1, k2x,
+                                                         k2y, k2z, ls)
+        err2 = math.sqrt((e2x - gx) ** 2 + (e2y - gy) ** 2 + (e2z - gz) ** 2)
+        done2 = (err2 < tol) | (err0 - err2 < STALL_M) | (max_iter == 1)
+        case0 = err0 < tol
+        case1 = (err0 >= tol) & (err1 < tol)
+        case2 = (err0 >= tol) & (err1 >= tol)
+        ok = in0 & (case0 | case1 | (case2 & done2 & in2 & ~degenerate))
+        # the final state
+        tw, tx, ty, tz = (_sel(case2, t2w, t0w), _sel(case2, t2x, t0x), _sel(case2, t2y, t0y),
+                          _sel(case2, t2z, t0z))
+        kx, ky, kz = _sel(case2, k2x, kx), _sel(case2, k2y, ky), _sel(case2, k2z, kz)
+        sw = _sel(case2, s3w, _sel(case1, s2w, s1w))
+        sx = _sel(case2, s3x, _sel(case1, s2x, s1x))
+        sy = _sel(case2, s3y, _sel(case1, s2y, s1y))
+        sz = _sel(case2, s3z, _sel(case1, s2z, s1z))
+        ex = _sel(case2, e2x, _sel(case1, e1x, e0x))
+        ey = _sel(case2, e2y, _sel(case1, e1y, e0y))
+        ez = _sel(case2, e2z, _sel(case1, e1z, e0z))
+        err = _sel(case2, err2, _sel(case1, err1, err0))
+        phi = _sel(case0, phi0, phi1)
+        # finish (_ccd_finish): the foot, the toe, the signs
+        rw, rx, ry, rz = mul_nb(sw, -sx, -sy, -sz, f0w, f0x, f0y, f0z)
+        ina = _inside_bf(rw, rx, ry, rz, ak)
+        ox, oy, oz = rotate_nb(f0w, f0x, f0y, f0z, lf, 0.0, 0.0)
+        tw, tx, ty, tz, neg_t = _align_bf(tw, tx, ty, tz, t0w, t0x, t0y, t0z)
+        sw, sx, sy, sz, neg_s = _align_bf(sw, sx, sy, sz, s0w, s0x, s0y, s0z)
+        R[i] = ex
+        R[1 * CHUNK + i] = ey
+        R[2 * CHUNK + i] = ez
+        R[3 * CHUNK + i] = ex + ox
+        R[4 * CHUNK + i] = ey + oy
+        R[5 * CHUNK + i] = ez + oz
+        R[6 * CHUNK + i] = kx
+        R[7 * CHUNK + i] = ky
+        R[8 * CHUNK + i] = kz
+        R[9 * CHUNK + i] = f0w
+        R[10 * CHUNK + i] = f0x
+        R[11 * CHUNK + i] = f0y
+        R[12 * CHUNK + i] = f0z
+        R[13 * CHUNK + i] = sw
+        R[14 * CHUNK + i] = sx
+        R[15 * CHUNK + i] = sy
+        R[16 * CHUNK + i] = sz
+        R[17 * CHUNK + i] = tw
+        R[18 * CHUNK + i] = tx
+        R[19 * CHUNK + i] = ty
+        R[20 * CHUNK + i] = tz
+        R[21 * CHUNK + i] = phi
+        R[22 * CHUNK + i] = _sel(case0, 0.0, 1.0)
+        R[23 * CHUNK + i] = err
+        R[24 * CHUNK + i] = err0
+        R[25 * CHUNK + i] = _sel((pc0 > 0.5) | (err >= tol), 1.0, 0.0)
+        R[26 * CHUNK + i] = _sel(ina, 0.0, 1.0)
+        R[27 * CHUNK + i] = _sel(ok, 0.0, 1.0)
+        R[28 * CHUNK + i] = _sel(neg_s, 1.0, 0.0)
 
 
 @njit(cache=True)
@@ -892,19 +1088,25 @@ def ccd_stage_nb(skel, t_ns, heading, stance_speed, sstate, t_prev, ring, hstate
     Frames with a non-finite value, a zero quaternion or no heading give NaN rows.
     ``diag`` (6,) accumulates :data:`DIAG`: frames, frames solved, frames clamped or missed,
     frames whose ankle missed ``tol``, the largest remaining error [m] and the total
-    iterations.  ``work`` (n, :data:`N_WORK`) and ``seg`` (16, n) are scratch arrays.
+    iterations.  ``work`` (:data:`N_WORK`, :data:`CHUNK`) and ``seg`` (16, n) are scratch.
 
-    Three passes over the block.  The first computes everything that needs a trigonometric
-    function and depends on the frame's input only: the heading, the pelvis frame, the
-    warm-start knee angle and the closed-form first knee step, with their half-angle cosines
-    and sines.  The second does the rest of the CCD (:func:`ccd_block_nb`), the foot and the
-    outputs, and lays the segment orientations out as rows (``seg``).  The third forms the
-    joint-angle arguments from those rows in vectorised loops
-    (:func:`gaitflow.anatomy.joint_angle_args_rows`).  Every value is computed by the same
-    operations as in :func:`ccd_block_nb` and :func:`gaitflow.anatomy.joint_angles`, so the
-    results are bit-identical; the split only keeps the C library's trigonometric functions
-    out of the long main loop, where every call would make the compiler save and restore
-    dozens of live values, and lets the compiler vectorise the joint-angle arithmetic.
+    The block goes in chunks of :data:`CHUNK` frames, each in three passes.  The first
+    computes everything that needs a trigonometric function and depends on the frame's input
+    only (the heading, the pelvis frame, the warm-start knee angle and the closed-form first
+    knee step, with their half-angle cosines and sines) and lays the chunk's inputs out as
+    rows.  The second (:func:`_fast_rows`, with the default ``knee_step: analytic`` and
+    ``warm_start: measured``) runs the common case of the CCD, a knee step and a hip step
+    with no hip limit binding, for all the chunk's frames at once in a vectorised loop.  The
+    third takes each frame's result from it, or for the frames it could not do (and always
+    with other settings) runs the general code (:func:`_ccd_start`, :func:`_ccd_iterate`,
+    :func:`_ccd_finish`), clamps the feet the ankle limits reach (:func:`clamp_ball_nb`),
+    writes the outputs and the diagnostics and lays the segment orientations out as rows
+    (``seg``).  Finally the joint-angle arguments are formed from those rows in vectorised
+    loops (:func:`gaitflow.anatomy.joint_angle_args_rows`).  Every value is computed by the
+    same operations as in :func:`ccd_block_nb` and :func:`gaitflow.anatomy.joint_angles`, so
+    the results are bit-identical; the split keeps the C library's trigonometric functions
+    out of the main loop and lets the compiler vectorise the CCD's common case and the
+    joint-angle arithmetic.
     """
     skel, t_ns, sstate, t_prev, ring, hstate = (_borrow(skel), _borrow(t_ns), _borrow(sstate),
                                                 _borrow(t_prev), _borrow(ring), _borrow(hstate))
@@ -913,97 +1115,154 @@ def ccd_stage_nb(skel, t_ns, heading, stance_speed, sstate, t_prev, ring, hstate
                                                    _borrow(ang_args), _borrow(diag))
     work, seg = _borrow(work), _borrow(seg)
     n = skel.shape[0]
+    C = CHUNK
+    if work.shape[0] != N_WORK or work.shape[1] != CHUNK:
+        raise ValueError("ccd_stage_nb: work must be (N_WORK, CHUNK)")
+    X = _borrow(work[:_X_ROWS])
+    R = _borrow(work[_X_ROWS:])
+    Xf = _borrow(work[:_X_ROWS].reshape(_X_ROWS * CHUNK))
+    Rf = _borrow(work[_X_ROWS:].reshape(_R_ROWS * CHUNK))
     lengths_t = (lengths[0], lengths[1], lengths[2])
-    # -- pass 1: heading, validity, pelvis frame, knee angles (the trigonometry)
+    fast = analytic and not warm_previous and max_iter >= 1
+    hk = _fast_consts(hipp)
+    ak = _fast_consts(ankp)
     last_yaw = np.nan  # the heading is held through swing: its frame is reused, not recomputed
     pw = 1.0
     pz = 0.0
-    for i in range(n):
-        if heading == 0:
-            yaw = _stance_step(skel[i, 0], skel[i, 1], skel[i, 2], skel[i, 12], skel[i, 13],
-                               skel[i, 14], skel[i, 15], t_ns[i], sstate, t_prev,
-                               stance_speed)
-        elif heading == 1:
-            yaw = _travel_step(skel[i, 9], skel[i, 10], skel[i, 12], skel[i, 13],
-                               skel[i, 14], skel[i, 15], ring, hstate, min_travel)
-        else:
-            yaw = 0.0
-        if not (_row_valid(skel, i) and math.isfinite(yaw)):
-            work[i, 0] = 0.0
-            continue
-        if yaw != last_yaw or math.copysign(1.0, yaw) != math.copysign(1.0, last_yaw):
-            pw = math.cos(0.5 * yaw)
-            pz = math.sin(0.5 * yaw)
-            last_yaw = yaw
-        work[i, 0] = 1.0
-        work[i, 1] = pw
-        work[i, 2] = pz
-        if warm_previous:
-            work[i, 3] = np.nan
-        else:
-            k0 = _hinge0(_unit(skel[i, 20], skel[i, 21], skel[i, 22], skel[i, 23]),
-                         _unit(skel[i, 16], skel[i, 17], skel[i, 18], skel[i, 19]),
-                         knee_lo, knee_hi)
-            work[i, 3], work[i, 4], work[i, 5], work[i, 6] = k0
-        if analytic and max_iter > 0:
-            k1 = _knee_analytic((skel[i, 9], skel[i, 10], skel[i, 11]),
-                                (skel[i, 0], skel[i, 1], skel[i, 2]), lengths_t, knee_lo,
-                                knee_hi)
-            work[i, 7], work[i, 8], work[i, 9] = k1
-        else:
-            work[i, 7] = np.nan
-    # -- pass 2: CCD, foot, outputs, joint-angle arguments, diagnostics
-    for i in range(n):
-        if work[i, 0] < 0.5:
-            for j in range(24):
-                out_skel[i, j] = np.nan
-            for j in range(16):
-                seg[j, i] = np.nan
-            continue
-        pw = work[i, 1]
-        pz = work[i, 2]
-        qp = (pw, 0.0, 0.0, pz)
-        qf0 = _unit(skel[i, 12], skel[i, 13], skel[i, 14], skel[i, 15])
-        qs0 = _unit(skel[i, 16], skel[i, 17], skel[i, 18], skel[i, 19])
-        qt0 = _unit(skel[i, 20], skel[i, 21], skel[i, 22], skel[i, 23])
-        hip = (skel[i, 9], skel[i, 10], skel[i, 11])
-        target = (skel[i, 0], skel[i, 1], skel[i, 2])
-        init = np.nan
-        if warm_previous and state[0] > 0.5:
-            qt0 = (state[1], state[2], state[3], state[4])
-            init = state[5]
-        st = _ccd_start(hip, qp, qt0, qs0, target, lengths_t, hipp, knee_lo, knee_hi, init,
-                        (work[i, 3], work[i, 4], work[i, 5], work[i, 6]))
-        st = _ccd_iterate(st, hip, qp, target, lengths_t, hipp, knee_lo, knee_hi, tol,
-                          max_iter, analytic, (work[i, 7], work[i, 8], work[i, 9]))
-        r = _ccd_finish(st, qt0, qs0, qf0, lengths_t[0], ankp, tol)
-        state[0] = 1.0
-        state[1], state[2], state[3], state[4] = r[17], r[18], r[19], r[20]
-        state[5] = r[21]
-        for j in range(9):
-            out_skel[i, j] = r[j]
-        out_skel[i, 9] = skel[i, 9]
-        out_skel[i, 10] = skel[i, 10]
-        out_skel[i, 11] = skel[i, 11]
-        for j in range(12, 24):
-            out_skel[i, j] = r[j - 3]
-        # the segments as rows, for the joint angles (pelvis, thigh, shank, foot)
-        seg[0, i] = pw
-        seg[1, i] = 0.0
-        seg[2, i] = 0.0
-        seg[3, i] = pz
-        for j in range(4):
-            seg[4 + j, i] = r[17 + j]
-            seg[8 + j, i] = r[13 + j]
-            seg[12 + j, i] = r[9 + j]
-        diag[1] += 1.0
-        if r[25] > 0.5:
-            diag[2] += 1.0
-        if r[23] >= tol:
-            diag[3] += 1.0
-        if r[23] > diag[4]:
-            diag[4] = r[23]
-        diag[5] += r[22]
+    for c0 in range(0, n, C):
+        m = min(C, n - c0)
+        # -- pass 1: heading, validity, pelvis frame, knee angles (the trigonometry), rows
+        for k in range(m):
+            i = c0 + k
+            if heading == 0:
+                yaw = _stance_step(skel[i, 0], skel[i, 1], skel[i, 2], skel[i, 12],
+                                   skel[i, 13], skel[i, 14], skel[i, 15], t_ns[i], sstate,
+                                   t_prev, stance_speed)
+            elif heading == 1:
+                yaw = _travel_step(skel[i, 9], skel[i, 10], skel[i, 12], skel[i, 13],
+                                   skel[i, 14], skel[i, 15], ring, hstate, min_travel)
+            else:
+                yaw = 0.0
+            if not (_row_valid(skel, i) and math.isfinite(yaw)):
+                X[27, k] = 0.0
+                continue
+            if yaw != last_yaw or math.copysign(1.0, yaw) != math.copysign(1.0, last_yaw):
+                pw = math.cos(0.5 * yaw)
+                pz = math.sin(0.5 * yaw)
+                last_yaw = yaw
+            X[27, k] = 1.0
+            for j in range(3):
+                X[j, k] = skel[i, j]
+                X[3 + j, k] = skel[i, 9 + j]
+            for j in range(12):
+                X[6 + j, k] = skel[i, 12 + j]
+            X[18, k] = pw
+            X[19, k] = pz
+            if warm_previous:
+                X[20, k] = np.nan
+            else:
+                k0 = _hinge0(_unit(skel[i, 20], skel[i, 21], skel[i, 22], skel[i, 23]),
+                             _unit(skel[i, 16], skel[i, 17], skel[i, 18], skel[i, 19]),
+                             knee_lo, knee_hi)
+                X[20, k], X[21, k], X[22, k], X[23, k] = k0
+            if analytic and max_iter > 0:
+                k1 = _knee_analytic((skel[i, 9], skel[i, 10], skel[i, 11]),
+                                    (skel[i, 0], skel[i, 1], skel[i, 2]), lengths_t, knee_lo,
+                                    knee_hi)
+                X[24, k], X[25, k], X[26, k] = k1
+            else:
+                X[24, k] = np.nan
+        # -- pass 2: the common case of the CCD, vectorised
+        if fast:
+            _fast_rows(Xf, Rf, m, lengths_t[0], lengths_t[1], lengths_t[2], hk, ak, tol,
+                       max_iter)
+        # -- pass 3: the other frames, the ankle clamps, outputs, diagnostics, segment rows
+        for k in range(m):
+            i = c0 + k
+            if X[27, k] < 0.5:
+                for j in range(24):
+                    out_skel[i, j] = np.nan
+                for j in range(16):
+                    seg[j, i] = np.nan
+                continue
+            pw = X[18, k]
+            pz = X[19, k]
+            if fast and R[27, k] < 0.5:
+                r = (R[0, k], R[1, k], R[2, k], R[3, k], R[4, k], R[5, k],
+                     R[6, k], R[7, k], R[8, k], R[9, k], R[10, k],
+                     R[11, k], R[12, k], R[13, k], R[14, k],
+                     R[15, k], R[16, k], R[17, k], R[18, k],
+                     R[19, k], R[20, k], R[21, k], R[22, k],
+                     R[23, k], R[24, k], R[25, k])
+                if R[26, k] > 0.5:
+                    r = _foot_clamp(r, R[28, k] > 0.5, lengths_t[0], ankp)
+            else:
+                qp = (pw, 0.0, 0.0, pz)
+                qf0 = _unit(skel[i, 12], skel[i, 13], skel[i, 14], skel[i, 15])
+                qs0 = _unit(skel[i, 16], skel[i, 17], skel[i, 18], skel[i, 19])
+                qt0 = _unit(skel[i, 20], skel[i, 21], skel[i, 22], skel[i, 23])
+                hip = (skel[i, 9], skel[i, 10], skel[i, 11])
+                target = (skel[i, 0], skel[i, 1], skel[i, 2])
+                init = np.nan
+                if warm_previous and state[0] > 0.5:
+                    qt0 = (state[1], state[2], state[3], state[4])
+                    init = state[5]
+                st = _ccd_start(hip, qp, qt0, qs0, target, lengths_t, hipp, knee_lo, knee_hi,
+                                init, (X[20, k], X[21, k], X[22, k],
+                                       X[23, k]))
+                st = _ccd_iterate(st, hip, qp, target, lengths_t, hipp, knee_lo, knee_hi, tol,
+                                  max_iter, analytic, (X[24, k], X[25, k],
+                                                       X[26, k]))
+                r = _ccd_finish(st, qt0, qs0, qf0, lengths_t[0], ankp, tol)
+            state[0] = 1.0
+            state[1], state[2], state[3], state[4] = r[17], r[18], r[19], r[20]
+            state[5] = r[21]
+            for j in range(9):
+                out_skel[i, j] = r[j]
+            out_skel[i, 9] = skel[i, 9]
+            out_skel[i, 10] = skel[i, 10]
+            out_skel[i, 11] = skel[i, 11]
+            for j in range(12, 24):
+                out_skel[i, j] = r[j - 3]
+            # the segments as rows, for the joint angles (pelvis, thigh, shank, foot)
+            seg[0, i] = pw
+            seg[1, i] = 0.0
+            seg[2, i] = 0.0
+            seg[3, i] = pz
+            for j in range(4):
+                seg[4 + j, i] = r[17 + j]
+                seg[8 + j, i] = r[13 + j]
+                seg[12 + j, i] = r[9 + j]
+            diag[1] += 1.0
+            if r[25] > 0.5:
+                diag[2] += 1.0
+            if r[23] >= tol:
+                diag[3] += 1.0
+            if r[23] > diag[4]:
+                diag[4] = r[23]
+            diag[5] += r[22]
     diag[0] += n
-    # -- pass 3: the arguments of the joint angles' arcsin / arctan2 (vectorised loops)
+    # -- the arguments of the joint angles' arcsin / arctan2 (vectorised loops)
     joint_angle_args_rows(seg, ang_args)
+
+
+@njit(cache=True, inline="always")
+def _foot_clamp(r, shank_negated, lf, ankp):  # pragma: no cover - compiled
+    """The end of :func:`_ccd_finish` for a result ``r`` of :func:`_fast_rows` whose foot the
+    fast test could not accept: the exact ankle clamp of the measured foot ``r[9:13]``
+    relative to the shank before its sign alignment (``-r[13:17]`` if ``shank_negated``),
+    the foot, the toe and the flag, by the same operations."""
+    f0w, f0x, f0y, f0z = r[9], r[10], r[11], r[12]
+    sw, sx, sy, sz = r[13], r[14], r[15], r[16]
+    if shank_negated:
+        sw, sx, sy, sz = -sw, -sx, -sy, -sz
+    rw, rx, ry, rz = mul_nb(sw, -sx, -sy, -sz, f0w, f0x, f0y, f0z)
+    cw, cx, cy, cz, fchanged = clamp_ball_nb(rw, rx, ry, rz, ankp)
+    if not fchanged:
+        return r
+    fw, fx, fy, fz = mul_nb(sw, sx, sy, sz, cw, cx, cy, cz)
+    ox, oy, oz = rotate_nb(fw, fx, fy, fz, lf, 0.0, 0.0)
+    ex, ey, ez = r[0], r[1], r[2]
+    return (ex, ey, ez, ex + ox, ey + oy, ez + oz, r[6], r[7], r[8], fw, fx, fy, fz,
+            r[13], r[14], r[15], r[16], r[17], r[18], r[19], r[20], r[21], r[22], r[23],
+            r[24], 1.0)

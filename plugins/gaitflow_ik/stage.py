@@ -176,7 +176,7 @@ class CCD(Stage):
         self.side_sign_ = 1.0 if side == "left" else -1.0
         self.diag_ = np.zeros(len(K.DIAG))
         self.args_ = np.empty((anatomy.JOINT_ANGLE_ARGS, 0))
-        self.work_ = np.empty((0, K.N_WORK))
+        self.work_ = np.empty((K.N_WORK, K.CHUNK))
         self.seg_ = np.empty((16, 0))
 
     def _given_lengths(self, ctx: RunContext) -> list[float | None]:
@@ -266,7 +266,6 @@ class CCD(Stage):
         if np.isfinite(lengths).all():
             if self.args_.shape[1] != n:  # scratch, reused while the block size stays
                 self.args_ = np.empty((anatomy.JOINT_ANGLE_ARGS, n))
-                self.work_ = np.empty((n, K.N_WORK))
                 self.seg_ = np.empty((16, n))
             args = self.args_
             K.ccd_stage_nb(vals, t_ns, h.code, h.stance_speed, h.sstate, h.t_prev, h.ring,
