@@ -301,7 +301,7 @@ class _Template:
 
     def __init__(self, msg: _Msg) -> None:
         data, slots = msg.render()
-        self.data = np.frombuffer(data, np.uint8)
+        self.data = np.frombuffer(data, np.uint8).copy()
         self.size = len(data)
         names = list(slots)
         self.dtype = np.dtype({"names": names,
@@ -314,6 +314,54 @@ class _Template:
         arr = np.empty((n, self.size), np.uint8)
         arr[:] = self.data
         return arr, arr.view(self.dtype).reshape(n)
+
+    def copies(self, n: int) -> np.ndarray:
+        """``(n, size)`` copies of the template, made by doubling (log2(n) memory copies of
+        growing size instead of n small ones)."""
+        size = self.size
+        flat = np.empty(n * size, np.uint8)
+        if n:
+            flat[:size] = self.data
+            k = 1
+            while k < n:
+                c = min(k, n - k)
+                flat[k * size:(k + c) * size] = flat[:c * size]
+                k += c
+        return flat.reshape(n, size)
+
+    def offsets(self, names: Iterable[str]) -> np.ndarray:
+        """Byte offsets of these slots (int64), for the compiled fills."""
+        return np.array([self.slots[n][0] for n in names], np.int64)
+
+    def _check(self, offs: np.ndarray, width: int) -> None:
+        """The compiled fills do not check bounds: every slot must lie in the message."""
+        if len(offs) and (int(offs.max()) + width > self.size or int(offs.min()) < -1):
+            raise ValueError(f"slot offsets {offs.tolist()} ({width} bytes) outside a "
+                             f"{self.size}-byte message")
+
+    def fill_rows(self, vals: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                  doffs: np.ndarray, scale: float = 1.0, t: np.ndarray | None = None,
+                  soffs: np.ndarray | None = None, noffs: np.ndarray | None = None,
+                  id_off: int = -1, id0: int = 0) -> np.ndarray:
+        """``len(rows)`` messages in one compiled pass: message ``k`` has the doubles
+        ``vals[rows[k], cols]`` (times ``scale`` unless it is 1) in the slots at ``doffs``,
+        the Timestamp of ``t[rows[k]]`` [ns] in the slots at ``soffs``/``noffs``
+        (seconds/nanoseconds) and ``id0 + k`` as 10 ASCII digits at ``id_off`` (if >= 0).
+        The bytes equal those of :meth:`fill` with the same values written through the
+        structured view."""
+        out = self.copies(len(rows))
+        if soffs is None or noffs is None or t is None:
+            soffs = noffs = t = _NO_OFFSETS
+        self._check(doffs, 8)
+        self._check(soffs, 5)
+        self._check(noffs, 5)
+        self._check(np.array([id_off]), 10)
+        _kernel("fill")(out.reshape(-1), self.size, len(rows), vals, rows, cols, doffs, float(scale), t, soffs,
+                        noffs, int(id_off), int(id0))
+        return out
+
+
+_NO_OFFSETS = np.zeros(0, np.int64)
 
 
 def _varint5(v: np.ndarray) -> np.ndarray:
@@ -391,6 +439,7 @@ def _set_xyz(view: np.ndarray, prefix: str, p: np.ndarray) -> None:
 
 _POINT_REC = np.dtype([("k", "u1"), ("n", "u1"), ("kx", "u1"), ("x", "<f8"), ("ky", "u1"),
                        ("y", "<f8"), ("kz", "u1"), ("z", "<f8")])  # a Point3 in LinePrimitive
+_POINT_SIZE = _POINT_REC.itemsize  # 28
 
 
 def _points_field(field_no: int, p: np.ndarray) -> bytes:
@@ -502,6 +551,20 @@ class _Decimator:
         self.last_slot = max(self.last_slot, int(slots[-1]))
         return keep
 
+    def select_rows(self, t_ns: np.ndarray) -> np.ndarray:
+        """:meth:`select` as the indices of the kept samples (int64; compiled)."""
+        t = np.asarray(t_ns, np.int64)
+        if len(t) == 0:
+            return np.zeros(0, np.int64)
+        if self.t0 is None:
+            self.t0 = int(t[0])
+        if self.period_ns <= 0:
+            return np.arange(len(t), dtype=np.int64)
+        out = np.empty(len(t), np.int64)
+        m, last = _kernel("select")(t, self.t0, self.period_ns, self.last_slot, out)
+        self.last_slot = int(last)
+        return out[:m]
+
 
 def _check_times(topic: str, block: Block) -> None:
     if len(block) and int(block.t_ns[0]) < 0:
@@ -576,25 +639,33 @@ class _Plot(_Deriver):
     """Regular stream -> one fixed-layout protobuf message (named doubles) per kept sample."""
 
     def __init__(self, channel: VizChannel, names: list[str], columns: Sequence[int],
-                 rate_hz: float, transform: Any = None) -> None:
+                 rate_hz: float, transform: Any = None, scale: float = 1.0) -> None:
         self.channels = [channel]
         self.names = names
         self.columns = list(columns)
+        self.cols = np.array(self.columns, np.int64)
         self.dec = _Decimator(rate_hz)
-        self.transform = transform
+        self.transform = transform  # a function of the (n, k) kept values, or None
+        self.scale = float(scale)  # else: a factor (exact: one IEEE product per value)
         self.template = _plot_template(names)
+        self.doffs = self.template.offsets(names)
 
     def write(self, block: Block) -> list[VizBatch]:
-        keep = self.dec.select(block.t_ns)
-        if not keep.any():
+        return self.write_arrays(np.asarray(block.t_ns, np.int64),
+                                 np.asarray(block.values, np.float64))
+
+    def write_arrays(self, t: np.ndarray, v: np.ndarray) -> list[VizBatch]:
+        """:meth:`write` of times [ns] (int64) and float64 values (n, width)."""
+        rows = self.dec.select_rows(t)
+        if not len(rows):
             return []
-        vals = np.asarray(block.values[keep][:, self.columns], dtype=np.float64)
-        if self.transform is not None:
-            vals = self.transform(vals)
-        arr, view = self.template.fill(len(vals))
-        for k, name in enumerate(self.names):
-            view[name] = vals[:, k]
-        return _batch(self.channels[0], block.t_ns[keep], arr)
+        if self.transform is None:
+            arr = self.template.fill_rows(v, rows, self.cols, self.doffs, self.scale)
+        else:
+            vals = np.ascontiguousarray(self.transform(v[rows][:, self.columns]), np.float64)
+            arr = self.template.fill_rows(vals, np.arange(len(rows), dtype=np.int64),
+                                          np.arange(vals.shape[1], dtype=np.int64), self.doffs)
+        return _batch(self.channels[0], t[rows], arr)
 
 
 class _PathStore:
@@ -608,7 +679,7 @@ class _PathStore:
 
     def add(self, t_ns: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Store the points of this block that are due; returns them (times, positions)."""
-        keep = self.dec.select(t_ns)
+        keep = self.dec.select_rows(t_ns)
         t_ns, p = t_ns[keep], p[keep]
         keep = _finite_rows(p)
         k = int(keep.sum())
@@ -644,27 +715,55 @@ class _FootPath:
         self.line_tail = _len_field(6, color)
         self.ent_mid = (_Msg().string(2, "world").string(3, "foot_path")
                         .message(6, _kv("side", side)).encode())
+        self.recs = np.zeros((256, _POINT_SIZE), np.uint8)  # see _records
+        self.n_recs = 0
 
     def batches(self, t_ns: np.ndarray, p: np.ndarray) -> list[VizBatch]:
         """Path messages at the selected times of this block (the store already holds the
         block's points)."""
-        sel = np.flatnonzero(self.dec.select(t_ns))
+        sel = self.dec.select_rows(t_ns)
         if not len(sel):
             return []
-        st, sp = self.store.arrays()
+        st, _ = self.store.arrays()
+        recs = self._records()
         out = []
-        for i in sel:
+        for i in sel.tolist():
             t = int(t_ns[i])
             n = int(np.searchsorted(st, t, side="right"))
-            pts = sp[:n]
-            if np.isfinite(p[i]).all() and not (n and int(st[n - 1]) == t):
-                pts = np.vstack([pts, p[i][None, :]])
-            out.append(self._encode(t, pts))
+            x, y, z = p[i].tolist()
+            here = (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+                    and not (n and int(st[n - 1]) == t))
+            out.append(self._encode(t, recs, n, p[i] if here else None))
         return _batch(self.channel, t_ns[sel], out)
 
-    def _encode(self, t: int, pts: np.ndarray) -> bytes:
-        pts = _thin(pts, self.max_points)
-        line = self.line_head + _points_field(5, pts) + self.line_tail
+    def _records(self) -> np.ndarray:
+        """The encoded points (``LinePrimitive.points`` records, 28 bytes) of every point of
+        the store, each encoded once."""
+        n = self.store.n
+        if n > self.n_recs:
+            if n > len(self.recs):
+                self.recs = np.resize(self.recs, (max(2 * len(self.recs), n), _POINT_SIZE))
+            _, sp = self.store.arrays()
+            self.recs[self.n_recs:n] = np.frombuffer(
+                _points_field(5, sp[self.n_recs:n]), np.uint8).reshape(-1, _POINT_SIZE)
+            self.n_recs = n
+        return self.recs
+
+    def _encode(self, t: int, recs: np.ndarray, n: int, here: np.ndarray | None) -> bytes:
+        """The path message at ``t``: the first ``n`` stored points and the point ``here``
+        (if given), thinned as :func:`_thin` does."""
+        total = n + (here is not None)
+        if total <= self.max_points:
+            pts = recs[:n].tobytes()
+        else:
+            recent = self.max_points // 2
+            n_old = total - recent
+            k = int(math.ceil(n_old / (self.max_points - recent)))
+            idx = np.concatenate([np.arange(0, n_old, k), np.arange(n_old, n)])
+            pts = recs[idx].tobytes()  # ``here`` (index n) is among the recent ones
+        if here is not None:
+            pts += _points_field(5, here[None, :])
+        line = self.line_head + pts + self.line_tail
         ent = _len_field(1, _time_bytes(t)) + self.ent_mid + _len_field(11, line)
         return _len_field(2, ent)
 
@@ -700,32 +799,12 @@ def _geometry_scan(b: np.ndarray, periodic: np.ndarray, ref: np.ndarray,
                    tol: float) -> tuple[np.ndarray, np.ndarray]:
     """Which rows re-send the geometry: the periodic ones and every row whose bone vectors
     ``b`` (n, 9) differ by more than ``tol`` from the last ones sent (``ref`` before the
-    first row; NaN: none yet).  Returns the mask and the last bone vectors sent."""
-    n = len(b)
-    emit = periodic.copy()
-    if not np.isfinite(ref).all():
-        emit[0] = True  # nothing sent yet
-    # fast path (rigid legs): every other row within tol of the last row sent before it
-    last = np.where(emit, np.arange(n), -1)
-    np.maximum.accumulate(last, out=last)
-    prev = np.empty(n, np.int64)
-    prev[0] = -1
-    prev[1:] = last[:-1]
-    check = ~emit
-    rows = np.flatnonzero(check)
-    if not len(rows):
-        return emit, b[last[-1]].copy()
-    p = prev[rows]
-    refs = b[np.maximum(p, 0)]
-    if (p < 0).any():
-        refs[p < 0] = ref
-    with np.errstate(invalid="ignore"):
-        dev = float(np.abs(b[rows] - refs).max())
-    if dev <= tol:  # (NaN, a reference not yet sent, fails)
-        return emit, (b[last[-1]].copy() if last[-1] >= 0 else ref)
-    ref = ref.copy()
-    emit[:] = False
-    _compiled_scan()(np.ascontiguousarray(b), periodic, ref, float(tol), emit)
+    first row; NaN: none yet).  Returns the mask and the last bone vectors sent (one compiled
+    pass: the messages' fills load numba anyway)."""
+    emit = np.zeros(len(b), bool)
+    ref = np.array(ref, np.float64)
+    _compiled_scan()(np.ascontiguousarray(b, np.float64), np.ascontiguousarray(periodic, bool),
+                     ref, float(tol), emit)
     return emit, ref
 
 
@@ -754,13 +833,210 @@ _KERNELS: dict[str, Any] = {}
 
 
 def _compiled_scan() -> Any:
-    """:func:`_scan_loop` compiled with numba (cached on disk), imported only when a leg is
-    not rigid, so that reading and viewing files does not load numba."""
+    """:func:`_scan_loop` compiled with numba (cached on disk), at its first use."""
     k = _KERNELS.get("scan")
     if k is None:
         from numba import njit
 
         k = _KERNELS["scan"] = njit(cache=True)(_scan_loop)
+    return k
+
+
+# compiled fills of templated messages: into rows of template copies (a flat uint8 buffer,
+# message k at k * size), one pass per message writes its value slots; the bytes are those of
+# the numpy structured-view fills they replace (the same IEEE operations in the same order, no
+# fast-math; little-endian stores, as protobuf's fixed64 and MCAP are)
+def _put_f8(buf, pos, x):  # pragma: no cover - replaced by a numba intrinsic (_kernel)
+    """Store the double ``x`` at byte ``pos`` of ``buf`` (unaligned)."""
+    buf[pos:pos + 8] = np.frombuffer(struct.pack("<d", x), np.uint8)
+
+
+def _put_u4(buf, pos, x):  # pragma: no cover - replaced by a numba intrinsic (_kernel)
+    """Store the low 32 bits of ``x`` at byte ``pos`` of ``buf`` (unaligned)."""
+    buf[pos:pos + 4] = np.frombuffer(struct.pack("<I", x & 0xFFFFFFFF), np.uint8)
+
+
+def _put_v5(buf, pos, v):  # pragma: no cover - compiled by numba
+    """A 5-byte varint of ``0 <= v < 2**35`` at byte ``pos``."""
+    _put_u4(buf, pos, (v & 0x7F) | ((v << 1) & 0x7F00) | ((v << 2) & 0x7F0000)
+            | ((v << 3) & 0x7F000000) | 0x80808080)
+    buf[pos + 4] = (v >> 28) & 0x7F
+
+
+def _fill_loop(buf, size, n, vals, rows, dcols, doffs, scale, t, soffs, noffs, id_off,
+               id0):  # pragma: no cover - compiled by numba
+    """Into ``n`` template copies in ``buf`` (``size`` bytes each): message ``k`` gets the
+    doubles ``vals[rows[k], dcols[j]]`` (times ``scale`` unless it is 1) at ``doffs[j]``, the
+    Timestamp of ``t[rows[k]]`` (5-byte varints: seconds at ``soffs[j]``, nanoseconds at
+    ``noffs[j]``) and, with ``id_off >= 0``, ``id0 + k`` as 10 ASCII digits at ``id_off``."""
+    mul = scale != 1.0
+    digits = np.empty(10, np.int64)
+    if id_off >= 0:
+        v = id0
+        for d in range(10):
+            digits[9 - d] = v % 10
+            v //= 10
+    for k in range(n):
+        base = k * size
+        i = rows[k]
+        for j in range(dcols.shape[0]):
+            x = vals[i, dcols[j]]
+            if mul:
+                x = x * scale
+            _put_f8(buf, base + doffs[j], x)
+        if soffs.shape[0]:
+            tt = t[i]
+            sec = tt // 1_000_000_000
+            nsec = tt - sec * 1_000_000_000
+            for j in range(soffs.shape[0]):
+                _put_v5(buf, base + soffs[j], sec)
+                _put_v5(buf, base + noffs[j], nsec)
+        if id_off >= 0:  # id0 + k (mod 10**10), counted up in decimal
+            for d in range(10):
+                buf[base + id_off + d] = 48 + digits[d]
+            d = 9
+            while d >= 0:
+                digits[d] += 1
+                if digits[d] < 10:
+                    break
+                digits[d] = 0
+                d -= 1
+
+
+def _tf_loop(v, rows, t, jcols, qcols, offs, buf, size, bones,
+             kept):  # pragma: no cover - compiled by numba
+    """FrameTransforms of the rows ``rows`` of a skeleton block ``v`` whose 12 joint
+    coordinates (``jcols``: hip, knee, ankle, toe x/y/z) are finite and whose 3 quaternions
+    (``qcols``: thigh, shank, foot w/x/y/z) have a finite norm > 1e-9; per message the bone
+    vectors in their segment frames (knee in the thigh's, ankle in the shank's, toe in the
+    foot's) go to ``bones`` and the source row to ``kept``; ``buf`` holds template copies of
+    ``size`` bytes (valid instants are packed to the front).  ``offs`` holds per segment the
+    slots seconds, nanoseconds, position x/y/z, rotation x/y/z/w.  Returns the count."""
+    p = np.empty(12)
+    q = np.empty(12)
+    m = 0
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        z = v[i, jcols[0]] * 0.0
+        for j in range(12):
+            p[j] = v[i, jcols[j]]
+            if j:
+                z += p[j] * 0.0
+        ok = z == 0.0
+        for s in range(3):
+            a0 = v[i, qcols[4 * s]]
+            a1 = v[i, qcols[4 * s + 1]]
+            a2 = v[i, qcols[4 * s + 2]]
+            a3 = v[i, qcols[4 * s + 3]]
+            nq = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)
+            if not (np.isfinite(nq) and nq > 1e-9):
+                ok = False
+            q[4 * s] = a0 / nq
+            q[4 * s + 1] = a1 / nq
+            q[4 * s + 2] = a2 / nq
+            q[4 * s + 3] = a3 / nq
+        if not ok:
+            continue
+        base = m * size
+        tt = t[i]
+        sec = tt // 1_000_000_000
+        nsec = tt - sec * 1_000_000_000
+        for s in range(3):  # segment s has its origin at joint s (hip, knee, ankle)
+            o = 9 * s
+            _put_v5(buf, base + offs[o], sec)
+            _put_v5(buf, base + offs[o + 1], nsec)
+            for a in range(3):
+                _put_f8(buf, base + offs[o + 2 + a], p[3 * s + a])
+            _put_f8(buf, base + offs[o + 5], q[4 * s + 1])
+            _put_f8(buf, base + offs[o + 6], q[4 * s + 2])
+            _put_f8(buf, base + offs[o + 7], q[4 * s + 3])
+            _put_f8(buf, base + offs[o + 8], q[4 * s])
+            # conj(q) * d * q with d = next joint - this joint (as _rotate_back)
+            w = q[4 * s]
+            ux = -q[4 * s + 1]
+            uy = -q[4 * s + 2]
+            uz = -q[4 * s + 3]
+            vx = p[3 * s + 3] - p[3 * s]
+            vy = p[3 * s + 4] - p[3 * s + 1]
+            vz = p[3 * s + 5] - p[3 * s + 2]
+            tx = 2.0 * (uy * vz - uz * vy)
+            ty = 2.0 * (uz * vx - ux * vz)
+            tz = 2.0 * (ux * vy - uy * vx)
+            bones[m, 3 * s] = vx + w * tx + (uy * tz - uz * ty)
+            bones[m, 3 * s + 1] = vy + w * ty + (uz * tx - ux * tz)
+            bones[m, 3 * s + 2] = vz + w * tz + (ux * ty - uy * tx)
+        kept[m] = i
+        m += 1
+    return m
+
+
+def _select_loop(t, t0, period, last_slot, out):  # pragma: no cover - compiled by numba
+    """Indices of the samples that are the first of their ``period`` slot after
+    ``last_slot`` (see :class:`_Decimator`) into ``out``; returns (count, last slot).  The
+    slot is divided out only when a sample leaves the current one: [lo, hi) are its times."""
+    m = 0
+    prev = last_slot
+    lo = t0 + prev * period
+    hi = lo + period
+    for i in range(t.shape[0]):
+        ti = t[i]
+        if ti >= hi or ti < lo:
+            s = (ti - t0) // period
+            if s > prev:
+                out[m] = i
+                m += 1
+            prev = s
+            lo = t0 + s * period
+            hi = lo + period
+    return m, max(last_slot, prev)
+
+
+def _unaligned_store(ir_type: Any, nb_type: Any) -> Any:
+    """A numba intrinsic ``f(buf, pos, x)``: store ``x`` as ``ir_type`` at byte ``pos`` of
+    the contiguous uint8 array ``buf`` with alignment 1 (no bounds check: the callers write
+    template slots, which lie inside their message)."""
+    from numba import types
+    from numba.extending import intrinsic
+
+    def store(typingctx, buf, pos, x):
+        sig = types.void(buf, types.intp, nb_type)
+
+        def codegen(context, builder, signature, args):
+            a, o, v = args
+            ary = context.make_array(signature.args[0])(context, builder, a)
+            ptr = builder.bitcast(builder.gep(ary.data, [o]), ir_type.as_pointer())
+            builder.store(v, ptr).align = 1
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return intrinsic(store)
+
+
+def _kernel(name: str) -> Any:
+    """The compiled fill ``name`` (``fill``, ``tf``, ``select``; numba, cached on disk),
+    compiled at its first use so that importing this module does not load numba.  The byte
+    writers ``_put_f8`` / ``_put_u4`` / ``_put_v5`` are replaced by their compiled versions
+    first: the fills call them through the module globals."""
+    k = _KERNELS.get(name)
+    if k is None:
+        import sys
+
+        from llvmlite import ir
+        from numba import njit, types
+
+        if sys.byteorder != "little":  # pragma: no cover
+            raise GaitflowError("gaitflow.io.viz: the compiled message fills store "
+                                "little-endian values and need a little-endian machine",
+                                fix="record without Foxglove channels (viz: false)")
+        g = globals()
+        if not hasattr(g["_put_v5"], "py_func"):
+            g["_put_f8"] = _unaligned_store(ir.DoubleType(), types.float64)
+            g["_put_u4"] = _unaligned_store(ir.IntType(32), types.uint32)
+            g["_put_v5"] = njit(cache=True, error_model="numpy")(g["_put_v5"])
+        for n, f in (("fill", _fill_loop), ("tf", _tf_loop), ("select", _select_loop)):
+            _KERNELS[n] = njit(cache=True, error_model="numpy")(f)
+        k = _KERNELS[name]
     return k
 
 
@@ -807,6 +1083,14 @@ class _Skeleton(_Deriver):
                          self.foot_ch]
         self.geo_t = self._geometry_template()
         self.tf_t = self._tf_template()
+        self.jcols = np.array([c for j in _JOINTS for c in self.idx[j]], np.int64)
+        self.qcols = np.array([c for s, _ in _SEGMENTS for c in self.qidx[s]], np.int64)
+        self.tf_offs = self.tf_t.offsets(
+            f"{seg}{k}" for seg, _ in _SEGMENTS
+            for k in (".s", ".n", ".p.x", ".p.y", ".p.z", ".qx", ".qy", ".qz", ".qw"))
+        self.tf_t._check(self.tf_offs, 8)  # (the varint slots are 5 bytes: within 8 too)
+        if len(self.jcols) != 12 or len(self.qcols) != 12:
+            raise ValueError("a skeleton needs 4 joints and 3 segment quaternions")
 
     # -- templates -------------------------------------------------------------------------
     def _geometry_template(self) -> _Template:
@@ -838,46 +1122,31 @@ class _Skeleton(_Deriver):
         v = np.asarray(block.values, np.float64)
         ankle = _cols(v, self.idx["ankle"])
         new_t, new_p = self.store.add(t, ankle)
-        out = self.foot.write(block)
-        keep = self.tf_dec.select(t)
-        if keep.any():
-            out += self._frames(v[keep], t[keep])
+        out = self.foot.write_arrays(t, v)
+        rows = self.tf_dec.select_rows(t)
+        if len(rows):
+            out += self._frames(v, t, rows)
         out += self.trail.batches(new_t, new_p)
         out += self.path.batches(t, ankle)
         return out
 
-    def _frames(self, vs: np.ndarray, ts: np.ndarray) -> list[VizBatch]:
-        """Transforms (and the geometry when due) at these instants; an instant where a joint
-        is not finite or a quaternion is not a rotation has none."""
-        ok = _finite_rows(vs[:, self.joint_cols])
-        quats = {}
-        for seg, _ in _SEGMENTS:
-            q = _cols(vs, self.qidx[seg])
-            nq = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2]
-                         + q[:, 3] * q[:, 3])
-            ok &= np.isfinite(nq) & (nq > 1e-9)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                quats[seg] = q / nq[:, None]
-        if not ok.all():
-            vs, ts = vs[ok], ts[ok]
-            quats = {k: q[ok] for k, q in quats.items()}
-        if not len(ts):
+    def _frames(self, v: np.ndarray, t: np.ndarray, rows: np.ndarray) -> list[VizBatch]:
+        """Transforms (and the geometry when due) at the rows ``rows`` of the block (values
+        ``v``, times ``t``); an instant where a joint is not finite or a quaternion is not a
+        rotation has none."""
+        n = len(rows)
+        arr = self.tf_t.copies(n)
+        bones = np.empty((n, 9))
+        kept = np.empty(n, np.int64)
+        m = int(_kernel("tf")(v, rows, t, self.jcols, self.qcols, self.tf_offs,
+                              arr.reshape(-1), self.tf_t.size, bones, kept))
+        if not m:
             return []
-        joints = {j: _cols(vs, self.idx[j]) for j in _JOINTS}
-        arr, view = self.tf_t.fill(len(ts))
-        _set_time(view, [seg for seg, _ in _SEGMENTS], ts)
-        for seg, origin in _SEGMENTS:
-            _set_xyz(view, f"{seg}.p", joints[origin])
-            q = quats[seg]
-            view[f"{seg}.qw"], view[f"{seg}.qx"] = q[:, 0], q[:, 1]
-            view[f"{seg}.qy"], view[f"{seg}.qz"] = q[:, 2], q[:, 3]
+        arr, bones, ts = arr[:m], bones[:m], t[kept[:m]]
         out = _batch(self.tf_ch, ts, arr)
-        # bone vectors in their segment frames: knee in the thigh's, ankle in the shank's,
-        # toe in the foot's
-        bones = np.concatenate(
-            [_rotate_back(quats[seg], joints[end] - joints[origin])
-             for (seg, origin), end in zip(_SEGMENTS, ("knee", "ankle", "toe"))], axis=1)
-        emit, self.geo_ref = _geometry_scan(bones, self.geo_dec.select(ts), self.geo_ref,
+        periodic = np.zeros(m, bool)
+        periodic[self.geo_dec.select_rows(ts)] = True
+        emit, self.geo_ref = _geometry_scan(bones, periodic, self.geo_ref,
                                             self.geo_tol)
         if emit.any():
             g = bones[emit]
@@ -912,29 +1181,36 @@ class _Trail:
                .raw(_key(3, 2) + _varint(6 + 10) + b"trail/").ascii_slot("id", 10)
                .message(4, _time_const(life_ns)).message(11, line))
         self.template = _Template(_Msg().message(2, ent))
+        tp = self.template
+        self.doffs = tp.offsets(f"{e}.{a}" for e in "ab" for a in "xyz")
+        self.soffs, self.noffs = tp.offsets(["t.s"]), tp.offsets(["t.n"])
+        self.id_off = int(tp.offsets(["id"])[0])
         self.last: np.ndarray | None = None
         self.n = 0
 
     def batches(self, t: np.ndarray, p: np.ndarray) -> list[VizBatch]:
         if not len(t):
             return []
-        start = p[:-1]
-        if self.last is None:  # the very first point starts the trail: no segment yet
-            t, end = t[1:], p[1:]
-        else:
-            start = np.concatenate([self.last[None, :], start])
-            end = p
+        first = self.last is None  # the very first point starts the trail: no segment yet
+        n = len(t) - first
+        if n:
+            ab = np.empty((n, 6))  # segment start, end
+            if first:
+                ab[:, :3], ab[:, 3:], t = p[:-1], p[1:], t[1:]
+            else:
+                ab[0, :3] = self.last
+                ab[1:, :3], ab[:, 3:] = p[:-1], p
         self.last = p[-1].copy()
-        if not len(t):
+        if not n:
             return []
-        ids = self.n + np.arange(len(t), dtype=np.int64)
-        self.n += len(t)
-        arr, view = self.template.fill(len(t))
-        _set_time(view, ("t",), t)
-        view["id"] = _digits(ids, 10)
-        _set_xyz(view, "a", start)
-        _set_xyz(view, "b", end)
+        t = np.ascontiguousarray(t, np.int64)
+        arr = self.template.fill_rows(ab, np.arange(n, dtype=np.int64), _SIX, self.doffs, 1.0,
+                                      t, self.soffs, self.noffs, self.id_off, self.n)
+        self.n += n
         return _batch(self.channel, t, arr)
+
+
+_SIX = np.arange(6, dtype=np.int64)
 
 
 def _digits(v: np.ndarray, width: int) -> np.ndarray:
@@ -1124,6 +1400,7 @@ class _Events(_Deriver):
         self.level = _Msg().varint(2, int(fm.LogLevel.Info)).encode()
         self.name = _Msg().string(4, topic).encode()
         self.stamp = _Template(_Msg().message(1, _time_slots("t")))  # Log.timestamp
+        self._heads: dict[int, bytes] = {}  # event code -> its text without the stride
 
     def write(self, block: Block) -> list[VizBatch]:
         v = np.asarray(block.values, np.float64)
@@ -1131,15 +1408,20 @@ class _Events(_Deriver):
         _set_time(view, ("t",), block.t_ns)
         stamps = arr.tobytes()
         w = self.stamp.size
+        level, name, heads = self.level + b"\x1a", self.name, self._heads  # 0x1a: field 3
         out = []
         for k, (c, s) in enumerate(zip(v[:, self.ic].tolist(), v[:, self.istride].tolist())):
             code = int(c) if math.isfinite(c) else 0
-            name = _EVENT_NAMES.get(code, f"event {code}")
-            text = f"{self.side} {name}" if self.side else name
+            text = heads.get(code)
+            if text is None:
+                label = _EVENT_NAMES.get(code, f"event {code}")
+                text = heads[code] = (f"{self.side} {label}" if self.side
+                                      else label).encode("utf-8")
             if math.isfinite(s) and s >= 0:
-                text += f" (stride {int(s)})"
-            out.append(stamps[k * w:(k + 1) * w] + self.level
-                       + _len_field(3, text.encode("utf-8")) + self.name)
+                text += b" (stride %d)" % int(s)
+            n = len(text)
+            out.append(b"".join((stamps[k * w:(k + 1) * w], level,
+                                 _BYTE[n] if n < 128 else _varint(n), text, name)))
         return _batch(self.ch, block.t_ns, out)
 
 
@@ -1331,7 +1613,7 @@ class VizConverter:
                                    [(n, "double") for n in names],
                                    f"anatomical joint angles of {topic} [deg]", topic)
                 return _Plot(ch, names, list(range(st.width)), self.plot_rate_hz,
-                             lambda v: v * RAD2DEG)
+                             scale=RAD2DEG)
             if name in ("orientation/v1", "segment_orientation/v1"):
                 names = ["roll_deg", "pitch_deg", "yaw_deg"]
                 ch = _plot_channel(f"/viz{topic}", "gaitflow.viz.Euler",
@@ -1422,6 +1704,11 @@ class VizEncoder:
     """
 
     LAYOUT_ATTACHMENT = "foxglove-layout.json"
+    BULK_MIN = 1024
+    """Fewest messages per ``add_messages_bulk`` call: smaller fixed-size batches of a
+    channel are gathered until that many are together (or :meth:`finish`); each call costs
+    ~20 us besides its messages.  Per channel the messages, their order and sequence numbers
+    are those of writing every batch at once."""
 
     def __init__(self, writer: Any, *, attach_layout: bool = True, **options: Any) -> None:
         self.writer = writer
@@ -1431,6 +1718,9 @@ class VizEncoder:
         self._schema_ids: dict[tuple[str, str, bytes], int] = {}
         self._channel_ids: dict[str, int] = {}
         self._seq: dict[str, int] = {}
+        # small fixed-size batches wait here (per channel: id, first sequence number, times,
+        # rows, count) until BULK_MIN messages are together: one add_messages_bulk call each
+        self._pending: dict[str, tuple[int, int, list[np.ndarray], list[np.ndarray], int]] = {}
         self.messages_written = 0
         self.bytes_written = 0
 
@@ -1445,6 +1735,8 @@ class VizEncoder:
         layout for the channels written (``foxglove-layout.json``; ``mcap get attachment``
         extracts it)."""
         self._emit(self.converter.finish_batches())
+        for topic in list(self._pending):
+            self._flush(topic)
         if self.attach_layout and self._channel_ids:
             written = [c for c in self.converter.channels if c.topic in self._channel_ids]
             data = json.dumps(make_layout(written), indent=2, sort_keys=True).encode()
@@ -1472,18 +1764,46 @@ class VizEncoder:
             n = len(b)
             if not n:
                 continue
+            topic = b.channel.topic
             cid = self._channel_id(b.channel)
-            seq = self._seq.get(b.channel.topic, 0)
-            self._seq[b.channel.topic] = seq + n
-            if self._bulk is not None:
-                self._bulk(cid, b.log_times, b.data, sequence_start=seq)
-            else:
-                for i, t in enumerate(b.log_times.tolist()):
-                    self.writer.add_message(channel_id=cid, log_time=t, data=b.payload(i),
-                                            publish_time=t, sequence=(seq + i) & 0xFFFFFFFF)
+            seq = self._seq.get(topic, 0)
+            self._seq[topic] = seq + n
             self.messages_written += n
             self.bytes_written += (b.data.size if isinstance(b.data, np.ndarray)
                                    else sum(len(d) for d in b.data))
+            if self._bulk is None:
+                for i, t in enumerate(b.log_times.tolist()):
+                    self.writer.add_message(channel_id=cid, log_time=t, data=b.payload(i),
+                                            publish_time=t, sequence=(seq + i) & 0xFFFFFFFF)
+                continue
+            pend = self._pending.get(topic)
+            if isinstance(b.data, np.ndarray):
+                if pend is not None and pend[3][0].shape[1] != b.data.shape[1]:
+                    self._flush(topic)
+                    pend = None
+                if pend is None:
+                    if n >= self.BULK_MIN:
+                        self._bulk(cid, b.log_times, b.data, sequence_start=seq)
+                        continue
+                    pend = self._pending[topic] = (cid, seq, [], [], 0)
+                pend[2].append(b.log_times)
+                pend[3].append(b.data)
+                count = pend[4] + n
+                self._pending[topic] = pend[:4] + (count,)
+                if count >= self.BULK_MIN:
+                    self._flush(topic)
+            else:
+                if pend is not None:
+                    self._flush(topic)
+                self._bulk(cid, b.log_times, b.data, sequence_start=seq)
+
+    def _flush(self, topic: str) -> None:
+        """Write the gathered batches of ``topic`` in one call."""
+        cid, seq, times, rows, _ = self._pending.pop(topic)
+        if len(rows) == 1:
+            self._bulk(cid, times[0], rows[0], sequence_start=seq)
+        else:
+            self._bulk(cid, np.concatenate(times), np.concatenate(rows), sequence_start=seq)
 
 
 # ------------------------------------------------------------------------------------------
