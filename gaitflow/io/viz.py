@@ -431,15 +431,10 @@ def _kv(key: str, value: str) -> _Msg:
     return _Msg().string(1, key).string(2, value)
 
 
-def _set_xyz(view: np.ndarray, prefix: str, p: np.ndarray) -> None:
-    view[prefix + ".x"] = p[:, 0]
-    view[prefix + ".y"] = p[:, 1]
-    view[prefix + ".z"] = p[:, 2]
-
-
 _POINT_REC = np.dtype([("k", "u1"), ("n", "u1"), ("kx", "u1"), ("x", "<f8"), ("ky", "u1"),
                        ("y", "<f8"), ("kz", "u1"), ("z", "<f8")])  # a Point3 in LinePrimitive
 _POINT_SIZE = _POINT_REC.itemsize  # 28
+_POINT5 = struct.Struct("<BBBdBdBd")  # one _POINT_REC of field 5 (LinePrimitive.points)
 
 
 def _points_field(field_no: int, p: np.ndarray) -> bytes:
@@ -715,7 +710,7 @@ class _FootPath:
         self.line_tail = _len_field(6, color)
         self.ent_mid = (_Msg().string(2, "world").string(3, "foot_path")
                         .message(6, _kv("side", side)).encode())
-        self.recs = np.zeros((256, _POINT_SIZE), np.uint8)  # see _records
+        self.recs = np.zeros(256, f"V{_POINT_SIZE}")  # see _records
         self.n_recs = 0
 
     def batches(self, t_ns: np.ndarray, p: np.ndarray) -> list[VizBatch]:
@@ -730,10 +725,11 @@ class _FootPath:
         for i in sel.tolist():
             t = int(t_ns[i])
             n = int(np.searchsorted(st, t, side="right"))
-            x, y, z = p[i].tolist()
-            here = (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
-                    and not (n and int(st[n - 1]) == t))
-            out.append(self._encode(t, recs, n, p[i] if here else None))
+            here = p[i].tolist()
+            if not (math.isfinite(here[0]) and math.isfinite(here[1])
+                    and math.isfinite(here[2])) or (n and int(st[n - 1]) == t):
+                here = None
+            out.append(self._encode(t, recs, n, here))
         return _batch(self.channel, t_ns[sel], out)
 
     def _records(self) -> np.ndarray:
@@ -742,57 +738,37 @@ class _FootPath:
         n = self.store.n
         if n > self.n_recs:
             if n > len(self.recs):
-                self.recs = np.resize(self.recs, (max(2 * len(self.recs), n), _POINT_SIZE))
+                self.recs = np.resize(self.recs, max(2 * len(self.recs), n))
             _, sp = self.store.arrays()
-            self.recs[self.n_recs:n] = np.frombuffer(
-                _points_field(5, sp[self.n_recs:n]), np.uint8).reshape(-1, _POINT_SIZE)
+            self.recs[self.n_recs:n] = np.frombuffer(_points_field(5, sp[self.n_recs:n]),
+                                                     self.recs.dtype)
             self.n_recs = n
         return self.recs
 
-    def _encode(self, t: int, recs: np.ndarray, n: int, here: np.ndarray | None) -> bytes:
+    def _encode(self, t: int, recs: np.ndarray, n: int, here: list[float] | None) -> bytes:
         """The path message at ``t``: the first ``n`` stored points and the point ``here``
-        (if given), thinned as :func:`_thin` does."""
+        (if given), at most ``max_points`` of them: the newest ``max_points // 2`` at full
+        resolution, the older part evenly thinned to the rest (its first point always kept),
+        so a long walk keeps its whole route and the last steps keep their shape."""
         total = n + (here is not None)
         if total <= self.max_points:
-            pts = recs[:n].tobytes()
+            pts = recs[:n]
         else:
             recent = self.max_points // 2
             n_old = total - recent
             k = int(math.ceil(n_old / (self.max_points - recent)))
-            idx = np.concatenate([np.arange(0, n_old, k), np.arange(n_old, n)])
-            pts = recs[idx].tobytes()  # ``here`` (index n) is among the recent ones
-        if here is not None:
-            pts += _points_field(5, here[None, :])
-        line = self.line_head + pts + self.line_tail
-        ent = _len_field(1, _time_bytes(t)) + self.ent_mid + _len_field(11, line)
-        return _len_field(2, ent)
-
-
-def _thin(pts: np.ndarray, max_points: int) -> np.ndarray:
-    """At most ``max_points`` of a path: the newest ``max_points // 2`` at full resolution,
-    the older part evenly thinned to the rest (its first point always kept), so a long walk
-    keeps its whole route and the last steps keep their shape."""
-    if len(pts) <= max_points:
-        return pts
-    recent = max_points // 2
-    old, new = pts[:-recent], pts[-recent:]
-    k = int(math.ceil(len(old) / (max_points - recent)))
-    return np.concatenate([old[::k], new])
-
-
-def _rotate_back(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``conj(q) * v * q`` for unit scalar-first quaternions (n, 4) and vectors (n, 3): world
-    vectors into the frame that ``q`` rotates into the world."""
-    w, ux, uy, uz = q[:, 0], -q[:, 1], -q[:, 2], -q[:, 3]
-    vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
-    tx = 2.0 * (uy * vz - uz * vy)  # t = 2 u x v; v' = v + w t + u x t
-    ty = 2.0 * (uz * vx - ux * vz)
-    tz = 2.0 * (ux * vy - uy * vx)
-    out = np.empty_like(v)
-    out[:, 0] = vx + w * tx + (uy * tz - uz * ty)
-    out[:, 1] = vy + w * ty + (uz * tx - ux * tz)
-    out[:, 2] = vz + w * tz + (ux * ty - uy * tx)
-    return out
+            pts = np.take(recs, np.concatenate([np.arange(0, n_old, k),
+                                                np.arange(n_old, n)]))
+            # (``here``, index n, is a recent one)
+        extra = b"" if here is None else _POINT5.pack(0x2A, 27, 0x09, here[0], 0x11, here[1],
+                                                      0x19, here[2])
+        line_len = len(self.line_head) + pts.nbytes + len(extra) + len(self.line_tail)
+        stamp = _time_bytes(t)
+        ent_head = b"\x0a" + _varint(len(stamp)) + stamp + self.ent_mid + b"\x5a" \
+            + _varint(line_len)  # fields 1 (timestamp) and 11 (line), length-delimited
+        ent_len = len(ent_head) + line_len
+        return b"".join((b"\x12" + _varint(ent_len) + ent_head, self.line_head, pts, extra,
+                         self.line_tail))  # SceneUpdate.entities (field 2)
 
 
 def _geometry_scan(b: np.ndarray, periodic: np.ndarray, ref: np.ndarray,
@@ -1088,6 +1064,11 @@ class _Skeleton(_Deriver):
         self.tf_offs = self.tf_t.offsets(
             f"{seg}{k}" for seg, _ in _SEGMENTS
             for k in (".s", ".n", ".p.x", ".p.y", ".p.z", ".qx", ".qy", ".qz", ".qw"))
+        gt = self.geo_t  # bone vectors (thigh, shank, foot) and the toe (the foot's bone)
+        self.geo_offs = gt.offsets([f"b.{seg}.{a}" for seg, _ in _SEGMENTS for a in "xyz"]
+                                   + [f"toe.{a}" for a in "xyz"])
+        self.geo_soffs = gt.offsets(f"t.{seg}.s" for seg, _ in _SEGMENTS)
+        self.geo_noffs = gt.offsets(f"t.{seg}.n" for seg, _ in _SEGMENTS)
         self.tf_t._check(self.tf_offs, 8)  # (the varint slots are 5 bytes: within 8 too)
         if len(self.jcols) != 12 or len(self.qcols) != 12:
             raise ValueError("a skeleton needs 4 joints and 3 segment quaternions")
@@ -1148,15 +1129,15 @@ class _Skeleton(_Deriver):
         periodic[self.geo_dec.select_rows(ts)] = True
         emit, self.geo_ref = _geometry_scan(bones, periodic, self.geo_ref,
                                             self.geo_tol)
-        if emit.any():
-            g = bones[emit]
-            arr, view = self.geo_t.fill(len(g))
-            _set_time(view, [f"t.{seg}" for seg, _ in _SEGMENTS], ts[emit])
-            for k, (seg, _) in enumerate(_SEGMENTS):
-                _set_xyz(view, f"b.{seg}", g[:, 3 * k:3 * k + 3])
-            _set_xyz(view, "toe", g[:, 6:9])
-            out += _batch(self.scene_ch, ts[emit], arr)
+        sel = np.flatnonzero(emit)
+        if len(sel):
+            arr = self.geo_t.fill_rows(bones, sel, _GEO_COLS, self.geo_offs, 1.0, ts,
+                                       self.geo_soffs, self.geo_noffs)
+            out += _batch(self.scene_ch, ts[sel], arr)
         return out
+
+
+_GEO_COLS = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 6, 7, 8], np.int64)
 
 
 def _sphere(position: _Msg, joint: str) -> _Msg:
@@ -1211,15 +1192,6 @@ class _Trail:
 
 
 _SIX = np.arange(6, dtype=np.int64)
-
-
-def _digits(v: np.ndarray, width: int) -> np.ndarray:
-    """(n,) non-negative integers -> (n, width) ASCII decimal digits, zero padded."""
-    v = np.asarray(v, np.int64)
-    out = np.empty((len(v), width), np.uint8)
-    for k in range(width):
-        out[:, width - 1 - k] = 48 + (v // 10 ** k) % 10
-    return out
 
 
 class _Position(_Deriver):
