@@ -1351,6 +1351,37 @@ def test_derived_message_bytes_are_pinned(step, select):
     assert got == _PINNED[(step, select)]
 
 
+def test_derived_message_bytes_are_pinned_in_the_mcap_file():
+    """The same through the real McapWriter (bulk rows, gathered batches, single messages,
+    small chunks), read back from the file: per channel the pinned messages in the pinned
+    order, publish time = log time."""
+    import io
+
+    from gaitflow.io.mcapwriter import McapWriter
+
+    streams = _pinned_streams()
+    buf = io.BytesIO()
+    w = McapWriter(buf, compression="none", chunk_size=50_000)
+    w.start()
+    enc = VizEncoder(w)
+    for t, (info, _) in streams.items():
+        enc.add_stream(t, info)
+    pieces = sorted((int(b.t_ns[k]), t, k) for t, (_, b) in streams.items()
+                    for k in range(0, len(b), 300))
+    for _, t, k in pieces:
+        enc.write(t, streams[t][1].slice(k, k + 300))
+    enc.finish()
+    w.finish()
+    hashes: dict = {}
+    for _, ch, m in make_reader(io.BytesIO(buf.getvalue())).iter_messages(
+            log_time_order=False):
+        assert m.publish_time == m.log_time
+        n, h = hashes.setdefault(ch.topic, [0, hashlib.sha256()])
+        h.update(struct.pack("<QII", m.log_time, m.sequence, len(m.data)) + m.data)
+        hashes[ch.topic][0] = n + 1
+    assert {t: (n, h.hexdigest()[:16]) for t, (n, h) in hashes.items()} == _PINNED[(300, "final")]
+
+
 def _committed_viz(commit: str):
     """gaitflow/io/viz.py as of ``commit`` (from git), or None without git or history."""
     import importlib.util
@@ -1377,7 +1408,13 @@ def test_derived_message_bytes_equal_the_committed_encoder_on_other_input():
     old = _committed_viz(_PINNED_COMMIT)
     if old is None:
         pytest.skip(f"git history with commit {_PINNED_COMMIT} is not available")
+    from gaitflow.types import EVENTS
+
     streams = _pinned_streams()
+    codes = [1, 2, np.nan, 9, 3, 4, 5, -1, np.inf, 2.7]
+    strides = [0, np.nan, 5, -1, 12345678901, 3, np.inf, 2, 1, 7.9]
+    streams["/w/odd/events"] = (StreamInfo(EVENTS), Block(
+        np.arange(1, 11, dtype=np.int64) * 1_700_000_000, np.array([codes, strides]).T))
     cases = [(1000, dict(select="all", scene_rate_hz=60.0, plot_rate_hz=100.0,
                          geometry_tol_m=5e-4, path_rate_hz=1.0, path_max_points=40)),
              (len(streams["/w/left/skeleton"][1]), {}), (129, dict(trail_s=0.7))]
