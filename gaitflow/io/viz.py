@@ -532,22 +532,9 @@ class _Decimator:
         self.t0: int | None = None
         self.last_slot = -1
 
-    def select(self, t_ns: np.ndarray) -> np.ndarray:
-        if len(t_ns) == 0:
-            return np.zeros(0, bool)
-        if self.t0 is None:
-            self.t0 = int(t_ns[0])
-        if self.period_ns <= 0:
-            return np.ones(len(t_ns), bool)
-        slots = (t_ns.astype(np.int64) - self.t0) // self.period_ns
-        keep = np.empty(len(slots), bool)
-        keep[0] = slots[0] > self.last_slot
-        keep[1:] = slots[1:] > slots[:-1]
-        self.last_slot = max(self.last_slot, int(slots[-1]))
-        return keep
-
     def select_rows(self, t_ns: np.ndarray) -> np.ndarray:
-        """:meth:`select` as the indices of the kept samples (int64; compiled)."""
+        """Indices (int64) of the samples kept: those that are the first of their slot
+        ``floor((t - t_first) / period)`` after the last slot kept so far (compiled)."""
         t = np.asarray(t_ns, np.int64)
         if len(t) == 0:
             return np.zeros(0, np.int64)
@@ -594,15 +581,6 @@ def _draw_side(topic: str, info: StreamInfo) -> str:
 
 def _values(block: Block, cols: Sequence[int]) -> np.ndarray:
     return _cols(np.asarray(block.values, dtype=np.float64), cols)
-
-
-def _finite_rows(a: np.ndarray) -> np.ndarray:
-    """Rows of a 2-D float array whose values are all finite (``x * 0`` is 0 for finite x
-    and NaN otherwise; much faster than ``isfinite(a).all(axis=1)`` for few columns)."""
-    z = a[:, 0] * 0.0
-    for k in range(1, a.shape[1]):
-        z += a[:, k] * 0.0
-    return z == 0.0
 
 
 def _cols(v: np.ndarray, cols: Sequence[int]) -> np.ndarray:
@@ -668,26 +646,30 @@ class _PathStore:
 
     def __init__(self, sample_hz: float) -> None:
         self.dec = _Decimator(sample_hz)
+        if self.dec.period_ns <= 0:
+            raise ValueError("the path needs a positive sample rate")
         self.n = 0
         self.t = np.zeros(256, np.int64)
         self.p = np.zeros((256, 3))
 
     def add(self, t_ns: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Store the points of this block that are due; returns them (times, positions)."""
-        keep = self.dec.select_rows(t_ns)
-        t_ns, p = t_ns[keep], p[keep]
-        keep = _finite_rows(p)
-        k = int(keep.sum())
-        if not k:
-            return t_ns[:0], p[:0]
-        if self.n + k > len(self.t):
-            cap = max(2 * len(self.t), self.n + k)
+        """Store the points of this block that are due (the first of their slot, if finite);
+        returns them (times, positions)."""
+        t = np.asarray(t_ns, np.int64)
+        dec = self.dec
+        if len(t) == 0:
+            return self.t[:0], self.p[:0]
+        if dec.t0 is None:
+            dec.t0 = int(t[0])
+        if self.n + len(t) > len(self.t):  # room for every sample of the block
+            cap = max(2 * len(self.t), self.n + len(t))
             self.t = np.resize(self.t, cap)
             self.p = np.resize(self.p, (cap, 3))
-        self.t[self.n:self.n + k] = t_ns[keep]
-        self.p[self.n:self.n + k] = p[keep]
-        self.n += k
-        return self.t[self.n - k:self.n], self.p[self.n - k:self.n]
+        k, last = _kernel("store")(t, np.asarray(p, np.float64), dec.t0, dec.period_ns,
+                                   dec.last_slot, self.t, self.p, self.n)
+        dec.last_slot = int(last)
+        n0, self.n = self.n, self.n + int(k)
+        return self.t[n0:self.n], self.p[n0:self.n]
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         return self.t[:self.n], self.p[:self.n]
@@ -967,6 +949,66 @@ def _select_loop(t, t0, period, last_slot, out):  # pragma: no cover - compiled 
     return m, max(last_slot, prev)
 
 
+def _store_loop(t, p, t0, period, last_slot, st, sp, n0):  # pragma: no cover - numba
+    """:class:`_PathStore`: append the samples that are the first of their slot (as
+    :func:`_select_loop`) and whose position ``p[i]`` is finite to ``st``/``sp`` from
+    ``n0`` (room for all of them is there); returns (count, last slot)."""
+    m = n0
+    prev = last_slot
+    lo = t0 + prev * period
+    hi = lo + period
+    for i in range(t.shape[0]):
+        ti = t[i]
+        if ti >= hi or ti < lo:
+            s = (ti - t0) // period
+            if s > prev:
+                x, y, z = p[i, 0], p[i, 1], p[i, 2]
+                f = x * 0.0
+                f += y * 0.0
+                f += z * 0.0
+                if f == 0.0:
+                    st[m] = ti
+                    sp[m, 0], sp[m, 1], sp[m, 2] = x, y, z
+                    m += 1
+            prev = s
+            lo = t0 + s * period
+            hi = lo + period
+    return m - n0, max(last_slot, prev)
+
+
+def _stance_loop(x, t, t0, period, last_slot, have_last, last, have_pend, pt, pv, pk, out_t,
+                 out_s):  # pragma: no cover - compiled by numba
+    """:class:`_Stance` over one block: a sample is kept when it is the first of its slot (as
+    :func:`_select_loop`), a transition, or the sample before one; each sample is decided
+    one sample late (the block's last one is returned as the pending ``(t, value, keep)``
+    that the next block decides).  Kept samples go to ``out_t``/``out_s``; returns (count,
+    last slot, last value, pending t, pending value, pending keep)."""
+    prev = last_slot
+    lo = t0 + prev * period
+    hi = lo + period
+    lastv = last if have_last else (1 if x[0] > 0 else 0)
+    m = 0
+    for i in range(t.shape[0]):
+        ti = t[i]
+        si = 1 if x[i] > 0 else 0
+        due = False
+        if ti >= hi or ti < lo:
+            s = (ti - t0) // period
+            due = s > prev
+            prev = s
+            lo = t0 + s * period
+            hi = lo + period
+        change = si != lastv
+        lastv = si
+        if have_pend and (pk or change):
+            out_t[m] = pt
+            out_s[m] = pv
+            m += 1
+        have_pend = True
+        pt, pv, pk = ti, si, due or change
+    return m, max(last_slot, prev), lastv, pt, pv, pk
+
+
 def _unaligned_store(ir_type: Any, nb_type: Any) -> Any:
     """A numba intrinsic ``f(buf, pos, x)``: store ``x`` as ``ir_type`` at byte ``pos`` of
     the contiguous uint8 array ``buf`` with alignment 1 (no bounds check: the callers write
@@ -990,7 +1032,8 @@ def _unaligned_store(ir_type: Any, nb_type: Any) -> Any:
 
 
 def _kernel(name: str) -> Any:
-    """The compiled fill ``name`` (``fill``, ``tf``, ``select``; numba, cached on disk),
+    """The compiled loop ``name`` (``fill``, ``tf``, ``select``, ``store``, ``stance``;
+    numba, cached on disk),
     compiled at its first use so that importing this module does not load numba.  The byte
     writers ``_put_f8`` / ``_put_u4`` / ``_put_v5`` are replaced by their compiled versions
     first: the fills call them through the module globals."""
@@ -1010,7 +1053,8 @@ def _kernel(name: str) -> Any:
             g["_put_f8"] = _unaligned_store(ir.DoubleType(), types.float64)
             g["_put_u4"] = _unaligned_store(ir.IntType(32), types.uint32)
             g["_put_v5"] = njit(cache=True, error_model="numpy")(g["_put_v5"])
-        for n, f in (("fill", _fill_loop), ("tf", _tf_loop), ("select", _select_loop)):
+        for n, f in (("fill", _fill_loop), ("tf", _tf_loop), ("select", _select_loop),
+                     ("store", _store_loop), ("stance", _stance_loop)):
             _KERNELS[n] = njit(cache=True, error_model="numpy")(f)
         k = _KERNELS[name]
     return k
@@ -1244,30 +1288,27 @@ class _Stance(_Deriver):
                                 topic)
         self.channels = [self.ch]
         self.dec = _Decimator(conv.stance_rate_hz)
+        if self.dec.period_ns <= 0:
+            raise ValueError("the stance channel needs a positive rate")
         self.msgs = _StanceMsgs()
         self.last: int | None = None
         self.pending: tuple[int, int, bool] | None = None  # (t_ns, value, keep)
 
     def write(self, block: Block) -> list[VizBatch]:
-        s = (np.asarray(block.values[:, 0]) > 0).astype(np.uint8)
-        keep = self.dec.select(block.t_ns)
-        prev = np.empty_like(s)
-        prev[0] = s[0] if self.last is None else self.last
-        prev[1:] = s[:-1]
-        change = s != prev
-        self.last = int(s[-1])
         t = np.asarray(block.t_ns, np.int64)
-        keep = keep | change
-        if self.pending is not None:
-            pt, pv, pk = self.pending
-            t = np.concatenate([[pt], t])
-            s = np.concatenate([[pv], s]).astype(np.uint8)
-            keep = np.concatenate([[pk], keep])
-            change = np.concatenate([[False], change])
-        keep[:-1] |= change[1:]  # the sample before a transition
-        self.pending = (int(t[-1]), int(s[-1]), bool(keep[-1]))
-        k = keep[:-1]
-        return self.msgs.batch(self.ch, t[:-1][k], s[:-1][k])
+        x = np.asarray(block.values)[:, 0]
+        dec = self.dec
+        if dec.t0 is None:
+            dec.t0 = int(t[0])
+        out_t = np.empty(len(t), np.int64)
+        out_s = np.empty(len(t), np.uint8)
+        pt, pv, pk = self.pending if self.pending is not None else (0, 0, False)
+        m, slot, last, pt, pv, pk = _kernel("stance")(
+            x, t, dec.t0, dec.period_ns, dec.last_slot, self.last is not None,
+            self.last or 0, self.pending is not None, pt, pv, pk, out_t, out_s)
+        dec.last_slot, self.last = int(slot), int(last)
+        self.pending = (int(pt), int(pv), bool(pk))
+        return self.msgs.batch(self.ch, out_t[:m], out_s[:m])
 
     def finish(self) -> list[VizBatch]:
         if self.pending is None or not self.pending[2]:
