@@ -329,15 +329,17 @@ class _Template:
                 k += c
         return flat.reshape(n, size)
 
-    def offsets(self, names: Iterable[str]) -> np.ndarray:
-        """Byte offsets of these slots (int64), for the compiled fills."""
-        return np.array([self.slots[n][0] for n in names], np.int64)
-
-    def _check(self, offs: np.ndarray, width: int) -> None:
-        """The compiled fills do not check bounds: every slot must lie in the message."""
-        if len(offs) and (int(offs.max()) + width > self.size or int(offs.min()) < -1):
-            raise ValueError(f"slot offsets {offs.tolist()} ({width} bytes) outside a "
-                             f"{self.size}-byte message")
+    def offsets(self, names: Iterable[str], kind: str) -> np.ndarray:
+        """Byte offsets (int64) of these slots, for the compiled fills, which write exactly
+        a slot of ``kind`` there (``d``: 8 bytes, ``v5``: 5, ``a10``: 10) and do not check
+        bounds: a slot of another kind is refused here."""
+        out = []
+        for n in names:
+            off, k = self.slots[n]
+            if k != kind:
+                raise ValueError(f"slot {n} is of kind {k}, not {kind}")
+            out.append(off)
+        return np.array(out, np.int64)
 
     def fill_rows(self, vals: np.ndarray, rows: np.ndarray, cols: np.ndarray,
                   doffs: np.ndarray, scale: float = 1.0, t: np.ndarray | None = None,
@@ -347,17 +349,14 @@ class _Template:
         ``vals[rows[k], cols]`` (times ``scale`` unless it is 1) in the slots at ``doffs``,
         the Timestamp of ``t[rows[k]]`` [ns] in the slots at ``soffs``/``noffs``
         (seconds/nanoseconds) and ``id0 + k`` as 10 ASCII digits at ``id_off`` (if >= 0).
-        The bytes equal those of :meth:`fill` with the same values written through the
-        structured view."""
+        The offsets come from :meth:`offsets` (of kinds ``d``, ``v5``, ``a10``).  The bytes
+        equal those of :meth:`fill` with the same values written through the structured
+        view."""
         out = self.copies(len(rows))
         if soffs is None or noffs is None or t is None:
             soffs = noffs = t = _NO_OFFSETS
-        self._check(doffs, 8)
-        self._check(soffs, 5)
-        self._check(noffs, 5)
-        self._check(np.array([id_off]), 10)
-        _kernel("fill")(out.reshape(-1), self.size, len(rows), vals, rows, cols, doffs, float(scale), t, soffs,
-                        noffs, int(id_off), int(id0))
+        _kernel("fill")(out.reshape(-1), self.size, len(rows), vals, rows, cols, doffs,
+                        float(scale), t, soffs, noffs, int(id_off), int(id0))
         return out
 
 
@@ -621,7 +620,7 @@ class _Plot(_Deriver):
         self.transform = transform  # a function of the (n, k) kept values, or None
         self.scale = float(scale)  # else: a factor (exact: one IEEE product per value)
         self.template = _plot_template(names)
-        self.doffs = self.template.offsets(names)
+        self.doffs = self.template.offsets(names, "d")
 
     def write(self, block: Block) -> list[VizBatch]:
         return self.write_arrays(np.asarray(block.t_ns, np.int64),
@@ -1105,15 +1104,16 @@ class _Skeleton(_Deriver):
         self.tf_t = self._tf_template()
         self.jcols = np.array([c for j in _JOINTS for c in self.idx[j]], np.int64)
         self.qcols = np.array([c for s, _ in _SEGMENTS for c in self.qidx[s]], np.int64)
-        self.tf_offs = self.tf_t.offsets(
-            f"{seg}{k}" for seg, _ in _SEGMENTS
-            for k in (".s", ".n", ".p.x", ".p.y", ".p.z", ".qx", ".qy", ".qz", ".qw"))
+        tt = self.tf_t  # per segment: seconds, nanoseconds, position, rotation (see _tf_loop)
+        self.tf_offs = np.concatenate([np.concatenate([
+            tt.offsets([f"{seg}.s", f"{seg}.n"], "v5"),
+            tt.offsets([f"{seg}{k}" for k in (".p.x", ".p.y", ".p.z", ".qx", ".qy", ".qz",
+                                              ".qw")], "d")]) for seg, _ in _SEGMENTS])
         gt = self.geo_t  # bone vectors (thigh, shank, foot) and the toe (the foot's bone)
         self.geo_offs = gt.offsets([f"b.{seg}.{a}" for seg, _ in _SEGMENTS for a in "xyz"]
-                                   + [f"toe.{a}" for a in "xyz"])
-        self.geo_soffs = gt.offsets(f"t.{seg}.s" for seg, _ in _SEGMENTS)
-        self.geo_noffs = gt.offsets(f"t.{seg}.n" for seg, _ in _SEGMENTS)
-        self.tf_t._check(self.tf_offs, 8)  # (the varint slots are 5 bytes: within 8 too)
+                                   + [f"toe.{a}" for a in "xyz"], "d")
+        self.geo_soffs = gt.offsets([f"t.{seg}.s" for seg, _ in _SEGMENTS], "v5")
+        self.geo_noffs = gt.offsets([f"t.{seg}.n" for seg, _ in _SEGMENTS], "v5")
         if len(self.jcols) != 12 or len(self.qcols) != 12:
             raise ValueError("a skeleton needs 4 joints and 3 segment quaternions")
 
@@ -1207,9 +1207,9 @@ class _Trail:
                .message(4, _time_const(life_ns)).message(11, line))
         self.template = _Template(_Msg().message(2, ent))
         tp = self.template
-        self.doffs = tp.offsets(f"{e}.{a}" for e in "ab" for a in "xyz")
-        self.soffs, self.noffs = tp.offsets(["t.s"]), tp.offsets(["t.n"])
-        self.id_off = int(tp.offsets(["id"])[0])
+        self.doffs = tp.offsets([f"{e}.{a}" for e in "ab" for a in "xyz"], "d")
+        self.soffs, self.noffs = tp.offsets(["t.s"], "v5"), tp.offsets(["t.n"], "v5")
+        self.id_off = int(tp.offsets(["id"], "a10")[0])
         self.last: np.ndarray | None = None
         self.n = 0
 
