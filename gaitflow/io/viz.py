@@ -35,9 +35,11 @@ that is ``skeleton`` (``/ik/skeleton`` -> ``/viz/ik/skeleton``, frames ``ik/thig
 sample times (``t_ns``, the recording's time base).
 
 Why it is fast: every high-rate message has a fixed layout, so a whole block's messages are
-made at once from one template: a ``(n, size)`` ``uint8`` array whose value slots (doubles:
-protobuf wire type fixed64; timestamps: varints written with a fixed width of 5 bytes) are
-filled through a numpy structured view; the MCAP back end hands such arrays to
+made at once from one template: a ``(n, size)`` ``uint8`` array of template copies whose value
+slots (doubles: protobuf wire type fixed64; timestamps: varints written with a fixed width of
+5 bytes) are written by one compiled loop per block (numba, cached on disk, loaded at the
+first block; ``/tf`` has its own loop that also checks each instant and computes the bone
+vectors the geometry needs); the MCAP back end hands such arrays, small ones gathered, to
 :meth:`McapWriter.add_messages_bulk <gaitflow.io.mcapwriter.McapWriter.add_messages_bulk>`.
 The bytes are valid protobuf that every decoder reads (fields a canonical encoder would omit
 because they are 0 are written, and timestamp varints are not the shortest form), so they
@@ -1712,8 +1714,11 @@ class VizEncoder:
     recorded stream, ``write(topic, block)`` for each block (time order per topic),
     ``finish()`` before the file is finished.  Schemas and channels are registered when their
     first message is written, so a channel with no message (e.g. strides of a walk too short
-    for one) takes no space and the attached layout never refers to it.  Options are those of
-    :class:`VizConverter`.
+    for one) takes no space and the attached layout never refers to it.  With a bulk writer,
+    batches of fewer than :attr:`BULK_MIN` messages wait (per channel, in order) until enough
+    are together or :meth:`finish`, so the file's chunks may hold a channel's messages a few
+    blocks later than the source data; their bytes, times, order and sequence numbers are
+    those of writing each batch at once.  Options are those of :class:`VizConverter`.
     """
 
     LAYOUT_ATTACHMENT = "foxglove-layout.json"
