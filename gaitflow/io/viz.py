@@ -365,26 +365,6 @@ class _Template:
 _NO_OFFSETS = np.zeros(0, np.int64)
 
 
-def _varint5(v: np.ndarray) -> np.ndarray:
-    """(n,) non-negative integers < 2**35 -> (n, 5) uint8: 5-byte varints (the first four
-    bytes carry the continuation bit)."""
-    v = np.asarray(v, np.int64)
-    out = np.empty((len(v), 5), np.uint8)
-    for k in range(5):
-        b = (v >> (7 * k)) & 0x7F
-        out[:, k] = b | 0x80 if k < 4 else b
-    return out
-
-
-def _set_time(view: np.ndarray, prefixes: Sequence[str], t_ns: np.ndarray) -> None:
-    """Write ``t_ns`` into the ``{prefix}.s`` / ``{prefix}.n`` slots of Timestamps."""
-    t = np.asarray(t_ns, np.int64)
-    sec, nsec = _varint5(t // 1_000_000_000), _varint5(t % 1_000_000_000)
-    for p in prefixes:
-        view[p + ".s"] = sec
-        view[p + ".n"] = nsec
-
-
 def _time_slots(prefix: str) -> _Msg:
     """google.protobuf.Timestamp with fixed-size slots (seconds: field 1, nanos: field 2)."""
     return _Msg().varint5_slot(1, prefix + ".s").varint5_slot(2, prefix + ".n")
@@ -1415,13 +1395,15 @@ class _Events(_Deriver):
         self.level = _Msg().varint(2, int(fm.LogLevel.Info)).encode()
         self.name = _Msg().string(4, topic).encode()
         self.stamp = _Template(_Msg().message(1, _time_slots("t")))  # Log.timestamp
+        self.soffs = self.stamp.offsets(["t.s"], "v5")
+        self.noffs = self.stamp.offsets(["t.n"], "v5")
         self._heads: dict[int, bytes] = {}  # event code -> its text without the stride
 
     def write(self, block: Block) -> list[VizBatch]:
         v = np.asarray(block.values, np.float64)
-        arr, view = self.stamp.fill(len(v))
-        _set_time(view, ("t",), block.t_ns)
-        stamps = arr.tobytes()
+        t = np.ascontiguousarray(block.t_ns, np.int64)
+        stamps = self.stamp.fill_rows(v, np.arange(len(t), dtype=np.int64), _NO_OFFSETS,
+                                      _NO_OFFSETS, 1.0, t, self.soffs, self.noffs).tobytes()
         w = self.stamp.size
         level, name, heads = self.level + b"\x1a", self.name, self._heads  # 0x1a: field 3
         out = []
