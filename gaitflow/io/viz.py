@@ -414,7 +414,8 @@ def _kv(key: str, value: str) -> _Msg:
 
 _POINT_REC = np.dtype([("k", "u1"), ("n", "u1"), ("kx", "u1"), ("x", "<f8"), ("ky", "u1"),
                        ("y", "<f8"), ("kz", "u1"), ("z", "<f8")])  # a Point3 in LinePrimitive
-_POINT_SIZE = _POINT_REC.itemsize  # 28
+_POINT_SIZE = _POINT_REC.itemsize  # 29: key, length 27, 3 x (key, double)
+assert _POINT_SIZE == 29  # the layout _path_loop writes
 _POINT5 = struct.Struct("<BBBdBdBd")  # one _POINT_REC of field 5 (LinePrimitive.points)
 
 
@@ -675,6 +676,8 @@ class _FootPath:
                         .message(6, _kv("side", side)).encode())
         self.recs = np.zeros(256, f"V{_POINT_SIZE}")  # see _records
         self.n_recs = 0
+        self.c_head, self.c_mid, self.c_tail = (np.frombuffer(b, np.uint8).copy() for b in (
+            self.line_head, self.ent_mid, self.line_tail))
 
     def batches(self, t_ns: np.ndarray, p: np.ndarray) -> list[VizBatch]:
         """Path messages at the selected times of this block (the store already holds the
@@ -683,20 +686,20 @@ class _FootPath:
         if not len(sel):
             return []
         st, _ = self.store.arrays()
-        recs = self._records()
-        out = []
-        for i in sel.tolist():
-            t = int(t_ns[i])
-            n = int(np.searchsorted(st, t, side="right"))
-            here = p[i].tolist()
-            if not (math.isfinite(here[0]) and math.isfinite(here[1])
-                    and math.isfinite(here[2])) or (n and int(st[n - 1]) == t):
-                here = None
-            out.append(self._encode(t, recs, n, here))
-        return _batch(self.channel, t_ns[sel], out)
+        recs = self._records()[:self.store.n].view(np.uint8)
+        ts = np.ascontiguousarray(np.asarray(t_ns, np.int64)[sel])
+        here = np.ascontiguousarray(np.asarray(p, np.float64)[sel])
+        size = (64 + len(self.line_head) + len(self.ent_mid) + len(self.line_tail)
+                + _POINT_SIZE * (self.max_points + 1))  # at most, per message
+        buf = np.empty(len(sel) * size, np.uint8)
+        ends = np.empty(len(sel), np.int64)
+        _kernel("path")(st, recs, ts, here, self.max_points, self.c_head, self.c_mid,
+                        self.c_tail, buf, size, ends)
+        out = [buf[k * size:e].tobytes() for k, e in enumerate(ends.tolist())]
+        return _batch(self.channel, ts, out)
 
     def _records(self) -> np.ndarray:
-        """The encoded points (``LinePrimitive.points`` records, 28 bytes) of every point of
+        """The encoded points (``LinePrimitive.points`` records, 29 bytes) of every point of
         the store, each encoded once."""
         n = self.store.n
         if n > self.n_recs:
@@ -707,31 +710,6 @@ class _FootPath:
                                                      self.recs.dtype)
             self.n_recs = n
         return self.recs
-
-    def _encode(self, t: int, recs: np.ndarray, n: int, here: list[float] | None) -> bytes:
-        """The path message at ``t``: the first ``n`` stored points and the point ``here``
-        (if given), at most ``max_points`` of them: the newest ``max_points // 2`` at full
-        resolution, the older part evenly thinned to the rest (its first point always kept),
-        so a long walk keeps its whole route and the last steps keep their shape."""
-        total = n + (here is not None)
-        if total <= self.max_points:
-            pts = recs[:n]
-        else:
-            recent = self.max_points // 2
-            n_old = total - recent
-            k = int(math.ceil(n_old / (self.max_points - recent)))
-            pts = np.take(recs, np.concatenate([np.arange(0, n_old, k),
-                                                np.arange(n_old, n)]))
-            # (``here``, index n, is a recent one)
-        extra = b"" if here is None else _POINT5.pack(0x2A, 27, 0x09, here[0], 0x11, here[1],
-                                                      0x19, here[2])
-        line_len = len(self.line_head) + pts.nbytes + len(extra) + len(self.line_tail)
-        stamp = _time_bytes(t)
-        ent_head = b"\x0a" + _varint(len(stamp)) + stamp + self.ent_mid + b"\x5a" \
-            + _varint(line_len)  # fields 1 (timestamp) and 11 (line), length-delimited
-        ent_len = len(ent_head) + line_len
-        return b"".join((b"\x12" + _varint(ent_len) + ent_head, self.line_head, pts, extra,
-                         self.line_tail))  # SceneUpdate.entities (field 2)
 
 
 def _geometry_scan(b: np.ndarray, periodic: np.ndarray, ref: np.ndarray,
@@ -990,6 +968,120 @@ def _stance_loop(x, t, t0, period, last_slot, have_last, last, have_pend, pt, pv
     return m, max(last_slot, prev), lastv, pt, pv, pk
 
 
+def _get_u8(buf, pos):  # pragma: no cover - replaced by a numba intrinsic (_kernel)
+    """The 8 bytes at ``pos`` of ``buf`` as a little-endian uint64 (unaligned)."""
+    return int.from_bytes(bytes(buf[pos:pos + 8]), "little")
+
+
+def _put_u8(buf, pos, x):  # pragma: no cover - replaced by a numba intrinsic (_kernel)
+    """Store ``x`` as 8 little-endian bytes at byte ``pos`` of ``buf`` (unaligned)."""
+    buf[pos:pos + 8] = np.frombuffer(int(x).to_bytes(8, "little"), np.uint8)
+
+
+def _copy(dst, dpos, src, spos, n):  # pragma: no cover - compiled by numba
+    """``dst[dpos:dpos + n] = src[spos:spos + n]`` (8 bytes at a time)."""
+    j = 0
+    while j + 8 <= n:
+        _put_u8(dst, dpos + j, _get_u8(src, spos + j))
+        j += 8
+    while j < n:
+        dst[dpos + j] = src[spos + j]
+        j += 1
+
+
+def _put_varint(buf, pos, v):  # pragma: no cover - compiled by numba
+    """A canonical varint of ``0 <= v < 2**63`` at byte ``pos``; returns the next position."""
+    while v >= 0x80:
+        buf[pos] = (v & 0x7F) | 0x80
+        v >>= 7
+        pos += 1
+    buf[pos] = v
+    return pos + 1
+
+
+def _varint_len(v):  # pragma: no cover - compiled by numba
+    n = 1
+    while v >= 0x80:
+        v >>= 7
+        n += 1
+    return n
+
+
+def _path_loop(st, recs, ts, here, max_points, head, mid, tail, buf, size,
+               ends):  # pragma: no cover - compiled by numba
+    """:class:`_FootPath` messages at the times ``ts`` (message ``k`` from byte
+    ``k * size`` of ``buf``, ending at ``ends[k]``): the stored points up to ``ts[k]``
+    (``st``: their times, ``recs``: their encoded 29-byte records, one after another) and the point ``here[k]``
+    unless it is not finite or already stored, at most ``max_points`` of them (the newest
+    ``max_points // 2`` at full resolution, the older part evenly thinned to the rest, its
+    first point always kept).  SceneUpdate.entities (field 2) = SceneEntity: timestamp (1),
+    ``mid`` (frame, id, metadata), line (11) = ``head``, points (5), ``tail``."""
+    for k in range(ts.shape[0]):
+        t = ts[k]
+        n = np.searchsorted(st, t, side="right")
+        x, y, z = here[k, 0], here[k, 1], here[k, 2]
+        extra = np.isfinite(x) and np.isfinite(y) and np.isfinite(z)
+        if n > 0 and st[n - 1] == t:
+            extra = False
+        total = n + (1 if extra else 0)
+        step = 1
+        n_old = n
+        if total > max_points:
+            recent = max_points // 2
+            n_old = total - recent
+            step = int(math.ceil(n_old / (max_points - recent)))
+        count = (n_old + step - 1) // step + (n - n_old) if total > max_points else n
+        line_len = head.shape[0] + 29 * (count + (1 if extra else 0)) + tail.shape[0]
+        sec = t // 1_000_000_000
+        nsec = t - sec * 1_000_000_000
+        stamp_len = 0
+        if sec:
+            stamp_len += 1 + _varint_len(sec)
+        if nsec:
+            stamp_len += 1 + _varint_len(nsec)
+        ent_len = (1 + _varint_len(stamp_len) + stamp_len + mid.shape[0] + 1
+                   + _varint_len(line_len) + line_len)
+        pos = k * size
+        buf[pos] = 0x12
+        pos = _put_varint(buf, pos + 1, ent_len)
+        buf[pos] = 0x0A
+        pos = _put_varint(buf, pos + 1, stamp_len)
+        if sec:
+            buf[pos] = 0x08
+            pos = _put_varint(buf, pos + 1, sec)
+        if nsec:
+            buf[pos] = 0x10
+            pos = _put_varint(buf, pos + 1, nsec)
+        _copy(buf, pos, mid, 0, mid.shape[0])
+        pos += mid.shape[0]
+        buf[pos] = 0x5A
+        pos = _put_varint(buf, pos + 1, line_len)
+        _copy(buf, pos, head, 0, head.shape[0])
+        pos += head.shape[0]
+        if total > max_points:
+            for i in range(0, n_old, step):
+                _copy(buf, pos, recs, 29 * i, 29)
+                pos += 29
+            first = n_old
+        else:
+            first = 0
+        _copy(buf, pos, recs, 29 * first, 29 * (n - first))  # the recent ones in one piece
+        pos += 29 * (n - first)
+        if extra:  # LinePrimitive.points (field 5): Point3 x, y, z (fields 1-3, fixed64)
+            buf[pos] = 0x2A
+            buf[pos + 1] = 27
+            buf[pos + 2] = 0x09
+            _put_f8(buf, pos + 3, x)
+            buf[pos + 11] = 0x11
+            _put_f8(buf, pos + 12, y)
+            buf[pos + 20] = 0x19
+            _put_f8(buf, pos + 21, z)
+            pos += 29
+        _copy(buf, pos, tail, 0, tail.shape[0])
+        pos += tail.shape[0]
+        ends[k] = pos
+
+
 def _unaligned_store(ir_type: Any, nb_type: Any) -> Any:
     """A numba intrinsic ``f(buf, pos, x)``: store ``x`` as ``ir_type`` at byte ``pos`` of
     the contiguous uint8 array ``buf`` with alignment 1 (no bounds check: the callers write
@@ -1012,12 +1104,36 @@ def _unaligned_store(ir_type: Any, nb_type: Any) -> Any:
     return intrinsic(store)
 
 
+def _unaligned_load(ir_type: Any, nb_type: Any) -> Any:
+    """A numba intrinsic ``f(buf, pos)``: load ``ir_type`` from byte ``pos`` of the
+    contiguous uint8 array ``buf`` with alignment 1 (no bounds check)."""
+    from numba import types
+    from numba.extending import intrinsic
+
+    def load(typingctx, buf, pos):
+        sig = nb_type(buf, types.intp)
+
+        def codegen(context, builder, signature, args):
+            a, o = args
+            ary = context.make_array(signature.args[0])(context, builder, a)
+            ptr = builder.bitcast(builder.gep(ary.data, [o]), ir_type.as_pointer())
+            value = builder.load(ptr)
+            value.align = 1
+            return value
+
+        return sig, codegen
+
+    return intrinsic(load)
+
+
 def _kernel(name: str) -> Any:
-    """The compiled loop ``name`` (``fill``, ``tf``, ``select``, ``store``, ``stance``;
+    """The compiled loop ``name`` (``fill``, ``tf``, ``select``, ``store``, ``stance``, ``path``;
     numba, cached on disk),
     compiled at its first use so that importing this module does not load numba.  The byte
-    writers ``_put_f8`` / ``_put_u4`` / ``_put_v5`` are replaced by their compiled versions
-    first: the fills call them through the module globals."""
+    helpers (``_put_f8``, ``_put_u4``, ``_put_u8``, ``_get_u8``, ``_copy``, ``_put_v5``,
+    ``_put_varint``, ``_varint_len``) are
+    replaced by their compiled versions first: the loops call them through the module
+    globals."""
     k = _KERNELS.get(name)
     if k is None:
         import sys
@@ -1033,9 +1149,12 @@ def _kernel(name: str) -> Any:
         if not hasattr(g["_put_v5"], "py_func"):
             g["_put_f8"] = _unaligned_store(ir.DoubleType(), types.float64)
             g["_put_u4"] = _unaligned_store(ir.IntType(32), types.uint32)
-            g["_put_v5"] = njit(cache=True, error_model="numpy")(g["_put_v5"])
+            g["_put_u8"] = _unaligned_store(ir.IntType(64), types.uint64)
+            g["_get_u8"] = _unaligned_load(ir.IntType(64), types.uint64)
+            for helper in ("_put_v5", "_copy", "_put_varint", "_varint_len"):
+                g[helper] = njit(cache=True, error_model="numpy")(g[helper])
         for n, f in (("fill", _fill_loop), ("tf", _tf_loop), ("select", _select_loop),
-                     ("store", _store_loop), ("stance", _stance_loop)):
+                     ("store", _store_loop), ("stance", _stance_loop), ("path", _path_loop)):
             _KERNELS[n] = njit(cache=True, error_model="numpy")(f)
         k = _KERNELS[name]
     return k
