@@ -1127,13 +1127,12 @@ def _unaligned_load(ir_type: Any, nb_type: Any) -> Any:
 
 
 def _kernel(name: str) -> Any:
-    """The compiled loop ``name`` (``fill``, ``tf``, ``select``, ``store``, ``stance``, ``path``;
-    numba, cached on disk),
-    compiled at its first use so that importing this module does not load numba.  The byte
-    helpers (``_put_f8``, ``_put_u4``, ``_put_u8``, ``_get_u8``, ``_copy``, ``_put_v5``,
-    ``_put_varint``, ``_varint_len``) are
-    replaced by their compiled versions first: the loops call them through the module
-    globals."""
+    """The compiled loop ``name`` (``fill``, ``tf``, ``select``, ``store``, ``stance``,
+    ``path``; numba, cached on disk), compiled at its first use so that importing this module
+    does not load numba.  The byte helpers (``_put_f8``, ``_put_u4``, ``_put_u8``,
+    ``_get_u8``, ``_copy``, ``_put_v5``, ``_put_varint``, ``_varint_len``) are replaced by
+    their compiled versions first (unaligned loads and stores are numba intrinsics): the loops
+    call them through the module globals."""
     k = _KERNELS.get(name)
     if k is None:
         import sys
