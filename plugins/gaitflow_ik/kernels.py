@@ -65,7 +65,8 @@ import numpy as np
 from numba import njit, types
 from numba.extending import intrinsic
 
-from gaitflow.anatomy import joint_angle_args_rows
+from gaitflow.anatomy import JOINT_ANGLE_ARGS, _euler_args_nb, _rel_nb, joint_angle_args_nb
+from gaitflow.quat import _normalize4_nb
 from gaitflow.quat import mul_nb, rotate_nb
 
 __all__ = ["swing_twist_nb", "spline_eval_nb", "spline_eval_array", "ball_angles_nb",
@@ -178,7 +179,13 @@ def _spline_eval(x, p, base, n, order):  # pragma: no cover - compiled
     t = x - x0
     t = t - TWO_PI * math.floor(t / TWO_PI)
     xx = x0 + t
-    i = 0
+    # the first interval i with xx < breaks[i + 1] (the last if none): start from the
+    # interval of evenly spaced breaks and step to it (the same i as a search from 0)
+    i = int(t * (n / TWO_PI)) if t > 0.0 else 0
+    if i > n - 1:
+        i = n - 1
+    while i > 0 and not xx >= p[base + i]:
+        i -= 1
     while i < n - 1 and xx >= p[base + i + 1]:
         i += 1
     dx = xx - p[base + i]
@@ -308,7 +315,14 @@ def clamp_ball_nb(qw, qx, qy, qz, p):  # pragma: no cover - compiled
         return qw, qx, qy, qz, False
     ax, ay, az = p[0], p[1], p[2]
     sw, sx, sy, sz, tw, tx, ty, tz, tau = swing_twist_nb(qw, qx, qy, qz, ax, ay, az)
-    theta, psi, tau2, ux, uy, uz = ball_angles_nb(qw, qx, qy, qz, p)
+    # ball_angles_nb without its twist angle (the tau of swing_twist_nb, the same operations)
+    ux, uy, uz = rotate_nb(qw, qx, qy, qz, ax, ay, az)
+    c = ux * ax + uy * ay + uz * az
+    cx = ay * uz - az * uy
+    cy = az * ux - ax * uz
+    cz = ax * uy - ay * ux
+    psi = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), c)
+    theta = math.atan2(ux * p[6] + uy * p[7] + uz * p[8], ux * p[3] + uy * p[4] + uz * p[5])
     psimax = spline_eval_nb(p[P_SIDE] * theta, p, 0)
     lo = p[P_TW_LO]
     hi = p[P_TW_HI]
@@ -459,12 +473,22 @@ _NO_KNEE1 = (np.nan, 0.0, 0.0)
 def _hinge0(qt0, qs0, knee_lo, knee_hi):  # pragma: no cover - compiled
     """The warm-start knee angle: the hinge angle of the measured knee rotation (thigh ->
     shank, about Y) clamped to its range; returns ``(phi, clamped (0/1), cos(phi/2),
-    sin(phi/2))``."""
+    sin(phi/2))``.  Inside the range, the half angle is ``atan2(d, w)`` with ``w >= 0``,
+    whose cosine and sine are ``(w, d) / |(w, d)|``: no trigonometric call but the
+    arctangent (within a unit in the last place of ``cos``/``sin``)."""
     t0w, t0x, t0y, t0z = qt0
     s0w, s0x, s0y, s0z = qs0
     rw, rx, ry, rz = mul_nb(t0w, -t0x, -t0y, -t0z, s0w, s0x, s0y, s0z)
-    phi = hinge_angle_nb(rw, rx, ry, rz, 0.0, 1.0, 0.0)
-    return _knee_clamped(phi, knee_lo, knee_hi)
+    if rw < 0.0:  # as hinge_angle_nb(r, Y)
+        rw, rx, ry, rz = -rw, -rx, -ry, -rz
+    d = rx * 0.0 + ry * 1.0 + rz * 0.0
+    phi = 2.0 * math.atan2(d, rw)
+    if phi < knee_lo or phi > knee_hi:
+        return _knee_clamped(phi, knee_lo, knee_hi)
+    n = math.sqrt(rw * rw + d * d)
+    if n > 0.0:
+        return phi, 0.0, rw / n, d / n
+    return phi, 0.0, 1.0, 0.0
 
 
 @njit(cache=True, inline="always")
@@ -480,12 +504,30 @@ def _knee_clamped(phi, knee_lo, knee_hi):  # pragma: no cover - compiled
 
 @njit(cache=True, inline="always")
 def _knee_analytic(hip, target, lengths, knee_lo, knee_hi):  # pragma: no cover - compiled
-    """The closed-form first knee step (:func:`_knee_for_distance`) with the cosine and sine
-    of half of it: ``(phi, cos(phi/2), sin(phi/2))``."""
+    """The closed-form first knee step (:func:`_knee_for_distance`, the same decisions) with
+    the cosine and sine of half of it: ``(phi, cos(phi/2), sin(phi/2))``.  For the roots
+    ``+-acos(c)`` they are ``sqrt((1 + c) / 2)`` and ``+-sqrt((1 - c) / 2)`` (within a unit
+    in the last place of ``cos``/``sin`` of the half angle); clamped angles use ``cos``/``sin``."""
     hx, hy, hz = hip
     gx, gy, gz = target
-    phi = _knee_for_distance(hx - gx, hy - gy, hz - gz, lengths[2], lengths[1], knee_lo,
-                             knee_hi)
+    lt, ls = lengths[2], lengths[1]
+    lo, hi = knee_lo, knee_hi
+    dx, dy, dz = hx - gx, hy - gy, hz - gz
+    d2 = dx * dx + dy * dy + dz * dz
+    c = (d2 - lt * lt - ls * ls) / (2.0 * lt * ls)
+    if c >= 1.0:
+        phi = min(max(0.0, lo), hi)
+    elif c <= -1.0:
+        phi = min(max(math.pi, lo), hi)
+    else:
+        a = math.acos(c)
+        if lo <= a <= hi:
+            return a, math.sqrt(0.5 + 0.5 * c), math.sqrt(0.5 - 0.5 * c)
+        if lo <= -a <= hi:
+            return -a, math.sqrt(0.5 + 0.5 * c), -math.sqrt(0.5 - 0.5 * c)
+        p1 = min(max(a, lo), hi)
+        p2 = min(max(-a, lo), hi)
+        phi = p1 if abs(math.cos(p1) - c) <= abs(math.cos(p2) - c) else p2
     h = 0.5 * phi
     return phi, math.cos(h), math.sin(h)
 
@@ -717,13 +759,16 @@ def _unit(w, x, y, z):  # pragma: no cover - compiled
 @njit(cache=True, inline="always")
 def _row_valid(skel, i):  # pragma: no cover - compiled
     """Row ``i`` of a SKELETON block can be solved: every value finite and none of the three
-    quaternions zero (those rows come out as NaN)."""
+    quaternions zero (those rows come out as NaN).  Without a branch per value: ``x * 0`` is
+    0 for a finite ``x`` and NaN otherwise, and a sum of magnitudes is 0 only if all are."""
+    acc = 0.0
     for j in range(24):
-        if not math.isfinite(skel[i, j]):
-            return False
+        acc += skel[i, j] * 0.0
+    if not acc == 0.0:
+        return False
     for c in (12, 16, 20):
-        if skel[i, c] == 0.0 and skel[i, c + 1] == 0.0 and skel[i, c + 2] == 0.0 and \
-                skel[i, c + 3] == 0.0:
+        if abs(skel[i, c]) + abs(skel[i, c + 1]) + abs(skel[i, c + 2]) + \
+                abs(skel[i, c + 3]) == 0.0:
             return False
     return True
 
@@ -882,14 +927,14 @@ def stance_heading_nb(ankle, foot_q, t_ns, state, t_prev, stance_speed):  # prag
 # --------------------------------------------------------------------------------------------
 # the whole stage, three passes per block
 # --------------------------------------------------------------------------------------------
-CHUNK = 256
+CHUNK = 128
 """Frames per chunk of :func:`ccd_stage_nb` (its scratch holds one chunk, columns as rows)."""
 _X_ROWS = 28
 """Rows of the input part of the scratch: target xyz, hip xyz, the raw foot, shank and thigh
 quaternions, pelvis w and z, the warm-start knee (:func:`_hinge0`: angle, clamped, cos and sin
 of its half), the closed-form first knee step (:func:`_knee_analytic`: angle, cos, sin) and
 the valid flag."""
-_R_ROWS = 29
+_R_ROWS = 41
 """Rows of the result part of the scratch (:func:`_fast_rows`)."""
 N_WORK = _X_ROWS + _R_ROWS
 """Rows of the scratch of :func:`ccd_stage_nb`: ``work`` is (N_WORK, :data:`CHUNK`)."""
@@ -967,8 +1012,9 @@ def _fast_rows(X, R, m, lf, ls, lt, hk, ak, tol, max_iter):  # pragma: no cover 
     result rows of :func:`_ccd_finish` (0..25), whether the foot still needs the exact
     ankle clamp (26), whether the frame needs the general code (27: a hip limit binds, the
     hip step is degenerate or a second iteration would run) and whether the shank was
-    negated by the sign alignment (28).  ``hk``, ``ak``: :func:`_fast_consts` of the hip and
-    the ankle."""
+    negated by the sign alignment (28), then the joint-angle arguments of the frame with the
+    measured foot (29..40: :func:`gaitflow.anatomy.joint_angle_args_nb`, the same
+    operations).  ``hk``, ``ak``: :func:`_fast_consts` of the hip and the ankle."""
     for i in range(m):
         gx, gy, gz = X[i], X[1 * CHUNK + i], X[2 * CHUNK + i]
         hx, hy, hz = X[3 * CHUNK + i], X[4 * CHUNK + i], X[5 * CHUNK + i]
@@ -1068,12 +1114,31 @@ def _fast_rows(X, R, m, lf, ls, lt, hk, ak, tol, max_iter):  # pragma: no cover 
         R[26 * CHUNK + i] = _sel(ina, 0.0, 1.0)
         R[27 * CHUNK + i] = _sel(ok, 0.0, 1.0)
         R[28 * CHUNK + i] = _sel(neg_s, 1.0, 0.0)
+        # the joint-angle arguments (gaitflow.anatomy.joint_angle_args_nb, the same operations)
+        hw, hx_, hy_, hz_ = _rel_nb(pw, px, py, pz, tw, tx, ty, tz)
+        h0, h1, h2, h3, h4 = _euler_args_nb(hw, hx_, hy_, hz_)
+        kw, kx_, ky_, kz_ = _rel_nb(tw, tx, ty, tz, sw, sx, sy, sz)
+        kw, kx_, ky_, kz_ = _normalize4_nb(kw, kx_, ky_, kz_)
+        aw, ax_, ay_, az_ = _rel_nb(sw, sx, sy, sz, f0w, f0x, f0y, f0z)
+        a0, a1, a2, a3, a4 = _euler_args_nb(aw, ax_, ay_, az_)
+        R[29 * CHUNK + i] = h0
+        R[30 * CHUNK + i] = a0
+        R[31 * CHUNK + i] = h1
+        R[32 * CHUNK + i] = a1
+        R[33 * CHUNK + i] = 2 * (kx_ * kz_ + kw * ky_)
+        R[34 * CHUNK + i] = h2
+        R[35 * CHUNK + i] = a2
+        R[36 * CHUNK + i] = 1 - 2 * (kx_ * kx_ + ky_ * ky_)
+        R[37 * CHUNK + i] = h3
+        R[38 * CHUNK + i] = a3
+        R[39 * CHUNK + i] = h4
+        R[40 * CHUNK + i] = a4
 
 
 @njit(cache=True)
 def ccd_stage_nb(skel, t_ns, heading, stance_speed, sstate, t_prev, ring, hstate, min_travel,
                  lengths, hipp, knee_lo, knee_hi, ankp, tol, max_iter, warm_previous,
-                 analytic, state, out_skel, ang_args, diag, work, seg):  # pragma: no cover
+                 analytic, state, out_skel, ang_args, diag, work):  # pragma: no cover
     """What ``gaitflow.ccd`` does to an (n, 24) SKELETON block ``skel`` at times ``t_ns``: per
     frame the pelvis heading (``heading`` = 0 ``last_stance`` with
     :func:`stance_heading_nb`'s state ``sstate, t_prev``; 1 ``hip_travel`` with
@@ -1088,7 +1153,7 @@ def ccd_stage_nb(skel, t_ns, heading, stance_speed, sstate, t_prev, ring, hstate
     Frames with a non-finite value, a zero quaternion or no heading give NaN rows.
     ``diag`` (6,) accumulates :data:`DIAG`: frames, frames solved, frames clamped or missed,
     frames whose ankle missed ``tol``, the largest remaining error [m] and the total
-    iterations.  ``work`` (:data:`N_WORK`, :data:`CHUNK`) and ``seg`` (16, n) are scratch.
+    iterations.  ``work`` (:data:`N_WORK`, :data:`CHUNK`) is scratch.
 
     The block goes in chunks of :data:`CHUNK` frames, each in three passes.  The first
     computes everything that needs a trigonometric function and depends on the frame's input
@@ -1113,7 +1178,7 @@ def ccd_stage_nb(skel, t_ns, heading, stance_speed, sstate, t_prev, ring, hstate
     hipp, ankp, state, out_skel, ang_args, diag = (_borrow(hipp), _borrow(ankp),
                                                    _borrow(state), _borrow(out_skel),
                                                    _borrow(ang_args), _borrow(diag))
-    work, seg = _borrow(work), _borrow(seg)
+    work = _borrow(work)
     n = skel.shape[0]
     C = CHUNK
     if work.shape[0] != N_WORK or work.shape[1] != CHUNK:
@@ -1176,93 +1241,112 @@ def ccd_stage_nb(skel, t_ns, heading, stance_speed, sstate, t_prev, ring, hstate
         if fast:
             _fast_rows(Xf, Rf, m, lengths_t[0], lengths_t[1], lengths_t[2], hk, ak, tol,
                        max_iter)
-        # -- pass 3: the other frames, the ankle clamps, outputs, diagnostics, segment rows
+        # -- pass 3: the fast results as output rows, then the other frames, the ankle
+        # clamps, the diagnostics
+        if fast:
+            for j in range(JOINT_ANGLE_ARGS):
+                for k in range(m):
+                    ang_args[j, c0 + k] = R[29 + j, k]
+            for k in range(m):
+                i = c0 + k
+                for j in range(9):
+                    out_skel[i, j] = R[j, k]
+                for j in range(3):
+                    out_skel[i, 9 + j] = X[3 + j, k]
+                for j in range(12):
+                    out_skel[i, 12 + j] = R[9 + j, k]
         for k in range(m):
             i = c0 + k
             if X[27, k] < 0.5:
                 for j in range(24):
                     out_skel[i, j] = np.nan
-                for j in range(16):
-                    seg[j, i] = np.nan
+                for j in range(JOINT_ANGLE_ARGS):
+                    ang_args[j, i] = np.nan
                 continue
-            pw = X[18, k]
-            pz = X[19, k]
             if fast and R[27, k] < 0.5:
-                r = (R[0, k], R[1, k], R[2, k], R[3, k], R[4, k], R[5, k],
-                     R[6, k], R[7, k], R[8, k], R[9, k], R[10, k],
-                     R[11, k], R[12, k], R[13, k], R[14, k],
-                     R[15, k], R[16, k], R[17, k], R[18, k],
-                     R[19, k], R[20, k], R[21, k], R[22, k],
-                     R[23, k], R[24, k], R[25, k])
                 if R[26, k] > 0.5:
-                    r = _foot_clamp(r, R[28, k] > 0.5, lengths_t[0], ankp)
+                    _fix_foot(R, k, X[18, k], X[19, k], lengths_t[0], ankp, out_skel, ang_args, i)
+                for j in range(5):
+                    state[1 + j] = R[17 + j, k]
+                flag = R[25, k]
+                err = R[23, k]
+                its = R[22, k]
             else:
-                qp = (pw, 0.0, 0.0, pz)
-                qf0 = _unit(skel[i, 12], skel[i, 13], skel[i, 14], skel[i, 15])
-                qs0 = _unit(skel[i, 16], skel[i, 17], skel[i, 18], skel[i, 19])
-                qt0 = _unit(skel[i, 20], skel[i, 21], skel[i, 22], skel[i, 23])
-                hip = (skel[i, 9], skel[i, 10], skel[i, 11])
-                target = (skel[i, 0], skel[i, 1], skel[i, 2])
-                init = np.nan
-                if warm_previous and state[0] > 0.5:
-                    qt0 = (state[1], state[2], state[3], state[4])
-                    init = state[5]
-                st = _ccd_start(hip, qp, qt0, qs0, target, lengths_t, hipp, knee_lo, knee_hi,
-                                init, (X[20, k], X[21, k], X[22, k],
-                                       X[23, k]))
-                st = _ccd_iterate(st, hip, qp, target, lengths_t, hipp, knee_lo, knee_hi, tol,
-                                  max_iter, analytic, (X[24, k], X[25, k],
-                                                       X[26, k]))
-                r = _ccd_finish(st, qt0, qs0, qf0, lengths_t[0], ankp, tol)
+                r = _general_frame(skel, i, X[18, k], X[19, k], lengths_t, hipp, knee_lo,
+                                   knee_hi, ankp, tol, max_iter, warm_previous, analytic, state,
+                                   (X[20, k], X[21, k], X[22, k], X[23, k]),
+                                   (X[24, k], X[25, k], X[26, k]))
+                for j in range(9):
+                    out_skel[i, j] = r[j]
+                out_skel[i, 9] = skel[i, 9]
+                out_skel[i, 10] = skel[i, 10]
+                out_skel[i, 11] = skel[i, 11]
+                for j in range(12, 24):
+                    out_skel[i, j] = r[j - 3]
+                joint_angle_args_nb(X[18, k], 0.0, 0.0, X[19, k], r[17], r[18], r[19], r[20],
+                                    r[13], r[14], r[15], r[16], r[9], r[10], r[11], r[12],
+                                    ang_args, i)
+                state[1], state[2], state[3], state[4] = r[17], r[18], r[19], r[20]
+                state[5] = r[21]
+                flag = r[25]
+                err = r[23]
+                its = r[22]
             state[0] = 1.0
-            state[1], state[2], state[3], state[4] = r[17], r[18], r[19], r[20]
-            state[5] = r[21]
-            for j in range(9):
-                out_skel[i, j] = r[j]
-            out_skel[i, 9] = skel[i, 9]
-            out_skel[i, 10] = skel[i, 10]
-            out_skel[i, 11] = skel[i, 11]
-            for j in range(12, 24):
-                out_skel[i, j] = r[j - 3]
-            # the segments as rows, for the joint angles (pelvis, thigh, shank, foot)
-            seg[0, i] = pw
-            seg[1, i] = 0.0
-            seg[2, i] = 0.0
-            seg[3, i] = pz
-            for j in range(4):
-                seg[4 + j, i] = r[17 + j]
-                seg[8 + j, i] = r[13 + j]
-                seg[12 + j, i] = r[9 + j]
             diag[1] += 1.0
-            if r[25] > 0.5:
+            if flag > 0.5:
                 diag[2] += 1.0
-            if r[23] >= tol:
+            if err >= tol:
                 diag[3] += 1.0
-            if r[23] > diag[4]:
-                diag[4] = r[23]
-            diag[5] += r[22]
+            if err > diag[4]:
+                diag[4] = err
+            diag[5] += its
     diag[0] += n
-    # -- the arguments of the joint angles' arcsin / arctan2 (vectorised loops)
-    joint_angle_args_rows(seg, ang_args)
+
+
+@njit(cache=True)
+def _general_frame(skel, i, pw, pz, lengths_t, hipp, knee_lo, knee_hi, ankp, tol, max_iter,
+                   warm_previous, analytic, state, knee0, knee1):  # pragma: no cover
+    """The CCD of row ``i`` by the general code (:func:`_ccd_start`, :func:`_ccd_iterate`,
+    :func:`_ccd_finish`), as :func:`ccd_block_nb` does it, with the pelvis frame and the knee
+    angles of the first pass.  A function of its own: the frames that need it are few, and
+    inlined into the main loop it would make the compiler keep its many values alive there."""
+    qp = (pw, 0.0, 0.0, pz)
+    qf0 = _unit(skel[i, 12], skel[i, 13], skel[i, 14], skel[i, 15])
+    qs0 = _unit(skel[i, 16], skel[i, 17], skel[i, 18], skel[i, 19])
+    qt0 = _unit(skel[i, 20], skel[i, 21], skel[i, 22], skel[i, 23])
+    hip = (skel[i, 9], skel[i, 10], skel[i, 11])
+    target = (skel[i, 0], skel[i, 1], skel[i, 2])
+    init = np.nan
+    if warm_previous and state[0] > 0.5:
+        qt0 = (state[1], state[2], state[3], state[4])
+        init = state[5]
+    st = _ccd_start(hip, qp, qt0, qs0, target, lengths_t, hipp, knee_lo, knee_hi, init, knee0)
+    st = _ccd_iterate(st, hip, qp, target, lengths_t, hipp, knee_lo, knee_hi, tol, max_iter,
+                      analytic, knee1)
+    return _ccd_finish(st, qt0, qs0, qf0, lengths_t[0], ankp, tol)
 
 
 @njit(cache=True, inline="always")
-def _foot_clamp(r, shank_negated, lf, ankp):  # pragma: no cover - compiled
-    """The end of :func:`_ccd_finish` for a result ``r`` of :func:`_fast_rows` whose foot the
-    fast test could not accept: the exact ankle clamp of the measured foot ``r[9:13]``
-    relative to the shank before its sign alignment (``-r[13:17]`` if ``shank_negated``),
-    the foot, the toe and the flag, by the same operations."""
-    f0w, f0x, f0y, f0z = r[9], r[10], r[11], r[12]
-    sw, sx, sy, sz = r[13], r[14], r[15], r[16]
-    if shank_negated:
-        sw, sx, sy, sz = -sw, -sx, -sy, -sz
-    rw, rx, ry, rz = mul_nb(sw, -sx, -sy, -sz, f0w, f0x, f0y, f0z)
+def _fix_foot(R, k, pw, pz, lf, ankp, out_skel, ang_args, i):  # pragma: no cover - compiled
+    """Frame ``k`` of a chunk done by :func:`_fast_rows` whose foot its fast test could not
+    accept: the exact ankle clamp of the measured foot relative to the shank before its sign
+    alignment, as at the end of :func:`_ccd_finish`; if it moves the foot, the foot, the toe,
+    the flag and the joint-angle arguments of output row ``i`` are redone."""
+    f0w, f0x, f0y, f0z = R[9, k], R[10, k], R[11, k], R[12, k]
+    sw, sx, sy, sz = R[13, k], R[14, k], R[15, k], R[16, k]  # after the sign alignment
+    uw, ux, uy, uz = sw, sx, sy, sz
+    if R[28, k] > 0.5:
+        uw, ux, uy, uz = -sw, -sx, -sy, -sz
+    rw, rx, ry, rz = mul_nb(uw, -ux, -uy, -uz, f0w, f0x, f0y, f0z)
     cw, cx, cy, cz, fchanged = clamp_ball_nb(rw, rx, ry, rz, ankp)
     if not fchanged:
-        return r
-    fw, fx, fy, fz = mul_nb(sw, sx, sy, sz, cw, cx, cy, cz)
+        return
+    fw, fx, fy, fz = mul_nb(uw, ux, uy, uz, cw, cx, cy, cz)
     ox, oy, oz = rotate_nb(fw, fx, fy, fz, lf, 0.0, 0.0)
-    ex, ey, ez = r[0], r[1], r[2]
-    return (ex, ey, ez, ex + ox, ey + oy, ez + oz, r[6], r[7], r[8], fw, fx, fy, fz,
-            r[13], r[14], r[15], r[16], r[17], r[18], r[19], r[20], r[21], r[22], r[23],
-            r[24], 1.0)
+    out_skel[i, 3] = R[0, k] + ox
+    out_skel[i, 4] = R[1, k] + oy
+    out_skel[i, 5] = R[2, k] + oz
+    out_skel[i, 12], out_skel[i, 13], out_skel[i, 14], out_skel[i, 15] = fw, fx, fy, fz
+    R[25, k] = 1.0
+    joint_angle_args_nb(pw, 0.0, 0.0, pz, R[17, k], R[18, k], R[19, k], R[20, k], sw, sx, sy,
+                        sz, fw, fx, fy, fz, ang_args, i)

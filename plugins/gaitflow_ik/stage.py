@@ -177,7 +177,6 @@ class CCD(Stage):
         self.diag_ = np.zeros(len(K.DIAG))
         self.args_ = np.empty((anatomy.JOINT_ANGLE_ARGS, 0))
         self.work_ = np.empty((K.N_WORK, K.CHUNK))
-        self.seg_ = np.empty((16, 0))
 
     def _given_lengths(self, ctx: RunContext) -> list[float | None]:
         subject = (ctx.recording or {}).get("subject") or {}
@@ -266,14 +265,13 @@ class CCD(Stage):
         if np.isfinite(lengths).all():
             if self.args_.shape[1] != n:  # scratch, reused while the block size stays
                 self.args_ = np.empty((anatomy.JOINT_ANGLE_ARGS, n))
-                self.seg_ = np.empty((16, n))
             args = self.args_
             K.ccd_stage_nb(vals, t_ns, h.code, h.stance_speed, h.sstate, h.t_prev, h.ring,
                            h.hstate, HEADING_MIN_TRAVEL_M, lengths, self.hipp_,
                            self.knee_lo_, self.knee_hi_, self.ankp_, self.tolerance_m,
                            self.max_iterations, self.warm_start == "previous",
                            self.knee_step == "analytic", self.cstate_, skel, args,
-                           self.diag_, self.work_, self.seg_)
+                           self.diag_, self.work_)
             anatomy.angles_from_args(args, self.side_sign_, ang)
         else:  # no segment lengths (no valid frame at all): the heading still advances
             h(vals, t_ns)
