@@ -309,20 +309,20 @@ def stage_figures(seconds: float, repeats: int) -> list[tuple[str, float]]:
 
     skel = np.empty((n, 24))
     ang = np.empty((n, 7))
-    scratch = {m: (np.empty((anatomy.JOINT_ANGLE_ARGS, m)), np.empty((m, K.N_WORK)),
-                   np.empty((16, m))) for m in {b - a for a, b in cuts}}
+    scratch = {m: np.empty((anatomy.JOINT_ANGLE_ARGS, m)) for m in {b - a for a, b in cuts}}
+    work = np.empty((K.N_WORK, K.CHUNK))
 
     def kernels_only():
         stage.start({"skeleton": info}, RunContext(recording=recording))
         h = stage.heading_
         t0 = time.perf_counter()
         for a, b in cuts:
-            args, work, seg = scratch[b - a]
+            args = scratch[b - a]
             K.ccd_stage_nb(vals[a:b], t_ns[a:b], h.code, h.stance_speed, h.sstate, h.t_prev,
                            h.ring, h.hstate, HEADING_MIN_TRAVEL_M, stage.lengths_, stage.hipp_,
                            stage.knee_lo_, stage.knee_hi_, stage.ankp_, stage.tolerance_m,
                            stage.max_iterations, False, True, stage.cstate_, skel[a:b], args,
-                           stage.diag_, work, seg)
+                           stage.diag_, work)
             anatomy.angles_from_args(args, 1.0, ang[a:b])
         return time.perf_counter() - t0
 

@@ -616,11 +616,14 @@ def test_noisy_skeleton_meets_its_ankle_target_and_keeps_limits():
 
 @pytest.mark.parametrize("kw", [{}, {"heading": "hip_travel"}, {"heading": "fixed"},
                                 {"warm_start": "previous"}, {"knee_step": "classic"},
-                                {"side": "right"}, {"max_iterations": 0}])
+                                {"side": "right"}, {"max_iterations": 0},
+                                {"max_iterations": 1}, {"_block": 1000}, {"_block": 77}])
 def test_stage_kernel_equals_the_block_solver_and_gaitflow_anatomy(kw):
     """The stage's two-pass kernel gives, bit for bit, the per-frame solver ccd_block_nb with
     the pelvis frames of pelvis_heading, and the joint angles of gaitflow.anatomy."""
     rng = np.random.default_rng(17)
+    kw = dict(kw)
+    block = kw.pop("_block", 256)  # blocks that cut the kernel's chunks (K.CHUNK) anywhere
     side = kw.get("side", "left")
     ang, skel, qp = gait_skeleton(3000, side)
     noisy = skel.copy()
@@ -631,9 +634,10 @@ def test_stage_kernel_equals_the_block_solver_and_gaitflow_anatomy(kw):
     noisy[:, 20:24] = quat.mul(noisy[:, 20:24], quat.from_rotvec([0.0, -1.2, 0.0]))  # limits
     noisy[700:705] = np.nan
     noisy[900, 16:20] = 0.0                                    # a zero quaternion: NaN row
+    noisy[1300, 5] = np.inf                                    # an infinite toe: NaN row
     stage = CCD(foot_length_m=LENGTHS[0], shank_length_m=LENGTHS[1], thigh_length_m=LENGTHS[2],
                 **kw)
-    res = run_stage(stage, skel_input(noisy, side), block_size=256)
+    res = run_stage(stage, skel_input(noisy, side), block_size=block)
     got, ja = res["skeleton"][1].values, res["joint_angles"][1].values
     t_ns = block_from_rate(noisy, RATE).t_ns
     qh = heading_quaternion(pelvis_heading(noisy, t_ns, kw.get("heading", "last_stance")))
@@ -644,7 +648,7 @@ def test_stage_kernel_equals_the_block_solver_and_gaitflow_anatomy(kw):
     np.testing.assert_array_equal(ja, anatomy.joint_angles(qh, got[:, 20:24], got[:, 16:20],
                                                            got[:, 12:16], side))
     bad = np.zeros(3000, bool)
-    bad[700:705] = bad[900] = True
+    bad[700:705] = bad[900] = bad[1300] = True
     assert np.isnan(got[bad]).all() and np.isnan(ja[bad]).all()
     assert np.isfinite(got[~bad]).all()
     d = stage.describe_state()
@@ -654,6 +658,60 @@ def test_stage_kernel_equals_the_block_solver_and_gaitflow_anatomy(kw):
     assert d["missed"] == int((ref[ok, 26] >= 1e-4).sum())
     assert d["clamped_or_missed"] == int((ref[ok, 28] > 0.5).sum()) > 0
     assert d["max_error_m"] == ref[ok, 26].max()
+
+
+def test_vectorised_common_case_equals_the_general_code_and_hands_over_the_rest():
+    """kernels._fast_rows (the branch-free loop of the stage kernel) gives, bit for bit, the
+    general CCD's result for every frame it accepts, takes most gait frames, and hands over
+    the frames whose hip limit binds (thigh bent far back) and the feet the ankle limits
+    reach (exact clamp left to the caller)."""
+    rng = np.random.default_rng(4)
+    n = K.CHUNK
+    ang, skel, qp = gait_skeleton(n)
+    noisy = skel.copy()
+    for c in (12, 16, 20):
+        noisy[:, c:c + 4] = quat.mul(noisy[:, c:c + 4],
+                                     quat.from_rotvec(rng.normal(0, 3 * D, (n, 3))))
+    noisy[:, 0:3] += rng.normal(0, 0.002, (n, 3))
+    far = np.arange(n) % 5 == 0
+    noisy[far, 20:24] = quat.mul(noisy[far, 20:24], quat.from_rotvec([0.0, 1.2, 0.0]))
+    toe_up = np.arange(n) % 7 == 3
+    noisy[toe_up, 12:16] = quat.mul(noisy[toe_up, 12:16], quat.from_rotvec([0.0, -0.8, 0.0]))
+    lo, hi = LIM.knee.range_rad
+    X = np.zeros((K._X_ROWS, n))
+    X[0:3] = noisy[:, 0:3].T
+    X[3:6] = noisy[:, 9:12].T
+    X[6:18] = noisy[:, 12:24].T
+    X[18], X[19] = qp[:, 0], qp[:, 3]
+    for i in range(n):
+        t0 = K._unit.py_func(*noisy[i, 20:24])
+        s0 = K._unit.py_func(*noisy[i, 16:20])
+        X[20:24, i] = njit(lambda a, b: K._hinge0(a, b, lo, hi))(t0, s0)
+        X[24:27, i] = njit(lambda h, g: K._knee_analytic(h, g, (LENGTHS[0], LENGTHS[1],
+                                                                LENGTHS[2]), lo, hi))(
+            tuple(noisy[i, 9:12]), tuple(noisy[i, 0:3]))
+    R = np.empty((K._R_ROWS, n))
+    hk = njit(lambda p: K._fast_consts(p))(LIM.hip.packed("left"))
+    ak = njit(lambda p: K._fast_consts(p))(LIM.ankle.packed("left"))
+    K._fast_rows(X.ravel(), R.reshape(-1), n, *LENGTHS, hk, ak, 1e-4, 20)
+    ref = solve(noisy, qp)
+    took = R[27] < 0.5
+    qt0 = noisy[:, 20:24] / np.linalg.norm(noisy[:, 20:24], axis=1, keepdims=True)
+    hip_out = ~LIM.hip.contains(quat.mul(quat.conj(qp), qt0), "left", tol=0.0)
+    assert took.mean() > 0.5 and hip_out[far].mean() > 0.9 and not took[hip_out].any()
+    foot_ok = took & (R[26] < 0.5)
+    assert (took & toe_up).sum() > 5 and (R[26, took & toe_up] > 0.5).all()
+    # everything but the foot, the toe and the flag: the general result, bit for bit
+    np.testing.assert_array_equal(R[0:3, took].T, ref[took, 0:3])
+    np.testing.assert_array_equal(R[6:9, took].T, ref[took, 6:9])
+    np.testing.assert_array_equal(R[13:25, took].T, ref[took, 16:28])
+    np.testing.assert_array_equal(R[3:6, foot_ok].T, ref[foot_ok, 3:6])
+    np.testing.assert_array_equal(R[9:13, foot_ok].T, ref[foot_ok, 12:16])
+    np.testing.assert_array_equal(R[25, foot_ok], ref[foot_ok, 28])
+    args = np.empty((anatomy.JOINT_ANGLE_ARGS, int(foot_ok.sum())))
+    anatomy.joint_angle_args_array(qp[foot_ok], ref[foot_ok, 20:24], ref[foot_ok, 16:20],
+                                   ref[foot_ok, 12:16], args)
+    np.testing.assert_array_equal(R[29:41, foot_ok], args)
 
 
 def test_stage_contract_with_estimated_lengths_and_nans():
