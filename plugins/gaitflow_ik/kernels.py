@@ -16,7 +16,8 @@ Everything that runs per frame lives here, compiled with numba (``cache=True``):
   foot's heading in the last stance, or the direction of hip travel);
 * :func:`ccd_stage_nb` - everything the ``gaitflow.ccd`` stage does to a block: pelvis
   heading, CCD, the output skeleton, the arguments of the joint angles and the diagnostics,
-  in three passes.
+  in chunks of :data:`CHUNK` frames, the common case of the CCD in the branch-free
+  vectorised loop :func:`_fast_rows`.
 
 The CCD of one frame is written once, as the inlined parts :func:`_ccd_start`,
 :func:`_ccd_iterate` and :func:`_ccd_finish` on tuples of scalars; :func:`ccd_solve_nb`,
