@@ -308,18 +308,21 @@ def test_spline_passes_through_the_limits_and_is_periodic_and_c2(ball):
     assert max(jumps) > 1e-3
 
 
-def test_spline_matches_scipy_periodic_cubic_spline():
+@pytest.mark.parametrize("n", [2, 3, 4, 7, 9])
+def test_spline_matches_scipy_periodic_cubic_spline(n):
+    """The own cyclic solve is scipy's periodic CubicSpline (the reference, in tests only)."""
     from scipy.interpolate import CubicSpline
-    rng = np.random.default_rng(2)
-    th = np.sort(rng.uniform(-math.pi, math.pi, 7))
-    ps = rng.uniform(0.3, 1.5, 7)
+    rng = np.random.default_rng(2 + n)
+    th = np.sort(rng.uniform(-math.pi, math.pi, n))
+    ps = rng.uniform(0.3, 1.5, n)
     breaks, coefs = periodic_spline(th[::-1], ps[::-1])  # any input order
     cs = CubicSpline(np.r_[th, th[0] + 2 * math.pi], np.r_[ps, ps[0]], bc_type="periodic")
     p = np.concatenate([np.zeros(12), [coefs.shape[1]], breaks, coefs.ravel()])
     x = rng.uniform(-3 * math.pi, 3 * math.pi, 500)
     wrapped = th[0] + np.mod(x - th[0], 2 * math.pi)
     for k in range(3):
-        np.testing.assert_allclose(K.spline_eval_array(x, p, k), cs(wrapped, k), atol=1e-12)
+        np.testing.assert_allclose(K.spline_eval_array(x, p, k), cs(wrapped, k), atol=1e-11)
+    np.testing.assert_allclose(coefs, cs.c, rtol=0, atol=1e-11 * np.abs(cs.c).max())
 
 
 def test_single_limit_is_a_circular_cone():

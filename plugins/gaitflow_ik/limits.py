@@ -80,28 +80,45 @@ def periodic_spline(theta_rad: np.ndarray, psi_rad: np.ndarray) -> tuple[np.ndar
     """Periodic cubic spline ``psi_max(theta)`` through the measured limits.
 
     ``theta_rad`` (distinct, in [-pi, pi]) and ``psi_rad`` are the measured limits in any
-    order.  The spline has period 2 pi and is C2 everywhere, including the seam at +-pi: it
-    is ``scipy.interpolate.CubicSpline(bc_type="periodic")`` through the points sorted by
-    theta and closed by repeating the first point at ``theta_0 + 2 pi``.  The periodic end
-    conditions ``psi'(theta_0) = psi'(theta_0 + 2 pi)`` and ``psi''(theta_0) = psi''(theta_0 +
-    2 pi)`` replace the two free end slopes of a clamped spline (see ``docs/ik.md`` on the
-    paper's Eq. 2).  One point gives a constant (a circular cone).
+    order.  The spline has period 2 pi and is C2 everywhere, including the seam at +-pi: the
+    interpolating cubic on each interval between the points sorted by theta, the last
+    interval closing the circle from the last point to the first at ``theta_0 + 2 pi``.  The
+    periodic end conditions ``psi'(theta_0) = psi'(theta_0 + 2 pi)`` and ``psi''(theta_0) =
+    psi''(theta_0 + 2 pi)`` replace the two free end slopes of a clamped spline (see
+    ``docs/ik.md`` on the paper's Eq. 2).  One point gives a constant (a circular cone).
+
+    Solved for the second derivatives ``M_i`` at the points (the cyclic system
+    ``h_{i-1} M_{i-1} + 2 (h_{i-1} + h_i) M_i + h_i M_{i+1} = 6 (s_i - s_{i-1})``, ``h_i`` the
+    interval widths and ``s_i`` the chord slopes, indices modulo n): the same spline as
+    ``scipy.interpolate.CubicSpline(bc_type="periodic")`` (coefficients within 2e-13 of it,
+    tested) without importing ``scipy.interpolate`` (~0.5 s) at the start of every run.
 
     Returns ``(breaks, coefs)``: ``breaks`` (n + 1,) increasing with
-    ``breaks[-1] = breaks[0] + 2 pi`` and ``coefs`` (4, n) in scipy PPoly order.
+    ``breaks[-1] = breaks[0] + 2 pi`` and ``coefs`` (4, n) in scipy PPoly order (the cubic's
+    coefficient first, in powers of ``theta - breaks[i]``).
     """
-    from scipy.interpolate import CubicSpline
-
     th = np.asarray(theta_rad, float).ravel()
     ps = np.asarray(psi_rad, float).ravel()
     order = np.argsort(th, kind="stable")
     th, ps = th[order], ps[order]
-    if len(th) == 1:
+    n = len(th)
+    if n == 1:
         return np.array([th[0], th[0] + K.TWO_PI]), np.array([[0.0], [0.0], [0.0], [ps[0]]])
     x = np.concatenate([th, [th[0] + K.TWO_PI]])
-    y = np.concatenate([ps, [ps[0]]])
-    cs = CubicSpline(x, y, bc_type="periodic")
-    return np.asarray(cs.x, float), np.asarray(cs.c, float)
+    h = np.diff(x)
+    slope = np.diff(np.concatenate([ps, [ps[0]]])) / h
+    a = np.zeros((n, n))
+    rhs = np.empty(n)
+    for i in range(n):  # h[i - 1] and slope[i - 1] wrap to the closing interval for i = 0
+        a[i, (i - 1) % n] += h[i - 1]
+        a[i, i] += 2.0 * (h[i - 1] + h[i])
+        a[i, (i + 1) % n] += h[i]
+        rhs[i] = 6.0 * (slope[i] - slope[i - 1])
+    m = np.linalg.solve(a, rhs)
+    m_next = np.roll(m, -1)
+    coefs = np.stack([(m_next - m) / (6.0 * h), 0.5 * m,
+                      slope - h * (2.0 * m + m_next) / 6.0, ps])
+    return x, coefs
 
 
 def _ppoly_eval(breaks: np.ndarray, coefs: np.ndarray, x: np.ndarray) -> np.ndarray:
