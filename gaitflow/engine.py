@@ -28,6 +28,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .allocator import tune_allocator
 from .block import Block, concat
 from .errors import GaitflowError, RunError
 from .stage import RunContext, Sink, Source, Stage
@@ -307,6 +308,7 @@ class Engine:
                 self.inboxes[cid].close(cport)
 
     def run(self) -> RunResult:
+        tune_allocator()  # reuse freed block memory instead of faulting it in again
         t_start = time.perf_counter()
         g = self.graph
         ok = False
