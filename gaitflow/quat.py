@@ -555,11 +555,39 @@ def to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def from_matrix(m: np.ndarray) -> np.ndarray:
-    """Rotation matrix (..., 3, 3) -> quaternion, w >= 0."""
-    from scipy.spatial.transform import Rotation
+    """Rotation matrix (..., 3, 3) -> unit quaternion [w, x, y, z], w >= 0.
 
+    Shepperd's method (the one ``scipy.spatial.transform.Rotation.from_matrix`` uses for a
+    rotation matrix): per matrix, the largest of ``m00, m11, m22, trace`` picks the component
+    computed from the diagonal, the others come from the off-diagonal sums or differences, and
+    the result is normalised — numerically safe for every rotation, including half turns.
+    Plain numpy, so a run does not import ``scipy.spatial`` (~0.15 s) for its few calls.
+    """
     m = np.asarray(m, float)
-    xyzw = Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat()
+    a = m.reshape(-1, 3, 3)
+    n = a.shape[0]
+    d = np.stack([a[:, 0, 0], a[:, 1, 1], a[:, 2, 2], a[:, 0, 0] + a[:, 1, 1] + a[:, 2, 2]],
+                 axis=1)
+    choice = np.argmax(d, axis=1)
+    xyzw = np.empty((n, 4))
+    for i in range(3):
+        sel = choice == i
+        if not sel.any():
+            continue
+        j, k = (i + 1) % 3, (i + 2) % 3
+        b = a[sel]
+        xyzw[sel, i] = 1.0 - d[sel, 3] + 2.0 * b[:, i, i]
+        xyzw[sel, j] = b[:, j, i] + b[:, i, j]
+        xyzw[sel, k] = b[:, k, i] + b[:, i, k]
+        xyzw[sel, 3] = b[:, k, j] - b[:, j, k]
+    sel = choice == 3
+    if sel.any():
+        b = a[sel]
+        xyzw[sel, 0] = b[:, 2, 1] - b[:, 1, 2]
+        xyzw[sel, 1] = b[:, 0, 2] - b[:, 2, 0]
+        xyzw[sel, 2] = b[:, 1, 0] - b[:, 0, 1]
+        xyzw[sel, 3] = 1.0 + d[sel, 3]
+    xyzw /= np.linalg.norm(xyzw, axis=1, keepdims=True)
     q = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=-1).reshape(m.shape[:-2] + (4,))
     return np.where(q[..., :1] < 0, -q, q)
 

@@ -334,3 +334,19 @@ def test_importing_compiles_nothing():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
     assert int(out[0]) > 20 and int(out[1]) == 0, out
+
+
+def test_from_matrix_equals_scipy_for_rotations_including_half_turns():
+    from scipy.spatial.transform import Rotation
+
+    r = Rotation.random(5000, random_state=3).as_matrix()
+    half = np.array([np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1]),
+                     [[0.0, 0, 1], [0, -1, 0], [1, 0, 0]], np.eye(3)])
+    m = np.concatenate([r, half])
+    xyzw = Rotation.from_matrix(m).as_quat()
+    want = np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+    want = np.where(want[:, :1] < 0, -want, want)
+    got = quat.from_matrix(m)
+    np.testing.assert_allclose(got, want, atol=1e-15)
+    np.testing.assert_allclose(quat.to_matrix(got), m, atol=1e-14)
+    assert quat.from_matrix(m[:6].reshape(2, 3, 3, 3)).shape == (2, 3, 4)
