@@ -74,6 +74,12 @@ print(json.dumps({"seconds": dt, "engine_s": out.result.wall_s, "peak_rss_mb": r
 """
 
 
+CHILD_ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+"""The measured processes run as a user's Python does: writing and reusing bytecode caches
+(this workplace sets PYTHONDONTWRITEBYTECODE, which would make every start-up recompile
+gaitflow's ~90 modules, ~0.17 s)."""
+
+
 def run_child(inp: Path, out: Path, sets: list[str], block_size: int = 4096,
               warm: Path | None = None) -> dict:
     """One pipeline run in a fresh subprocess on one core (after a warm-up run on ``warm``
@@ -84,7 +90,7 @@ def run_child(inp: Path, out: Path, sets: list[str], block_size: int = 4096,
                                                      "warm": str(warm) if warm else ""})]
     if shutil.which("taskset"):
         cmd = ["taskset", "-c", "0"] + cmd
-    res = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    res = subprocess.run(cmd, capture_output=True, text=True, check=True, env=CHILD_ENV)
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
@@ -95,7 +101,7 @@ def cli_wall(inp: Path, out: Path) -> float:
     if shutil.which("taskset"):
         cmd = ["taskset", "-c", "0"] + cmd
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, capture_output=True)
+    subprocess.run(cmd, check=True, capture_output=True, env=CHILD_ENV)
     return time.perf_counter() - t0
 
 
