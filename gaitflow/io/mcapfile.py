@@ -118,8 +118,9 @@ class RecordingWriter:
     sensor data, ~5x slower to write) or ``"lz4"`` (see ``docs/mcap.md``); ``message_rows`` the rows
     per message (blocks are buffered per topic, so a stage fed one-sample blocks still
     produces ``message_rows``-row messages); ``precision`` ``"float64"`` (exact, the default)
-    or ``"float32"``: sampled float64 streams without time fields are stored as float32 and
-    read back as float64 (half the bytes; see ``gaitflow.io.codec``, *Storage precision*).
+    or ``"float32"``: derived sampled float64 streams without time fields are stored as
+    float32 and read back as float64 (half the bytes; raw IMU data stays exact; see
+    ``gaitflow.io.codec``, *Storage precision*).
 
     Data goes to ``<path>.partial``; :meth:`close` with ``ok=True`` fsyncs it and renames it
     onto ``path``.  ``close(ok=False)`` finishes the ``.partial`` with run status ``failed``
