@@ -224,12 +224,11 @@ def spline_eval_array(x, p, order=0):  # pragma: no cover - compiled
 # --------------------------------------------------------------------------------------------
 # ball-joint limits (swing-twist region)
 # --------------------------------------------------------------------------------------------
-@njit(cache=True)
-def ball_angles_nb(qw, qx, qy, qz, p):  # pragma: no cover - compiled
-    """Geometric swing-twist angles of the relative rotation ``q`` of a ball joint:
-    ``(theta_geom, psi, tau_geom, ux, uy, uz)`` with ``u = q a q*`` the swung long axis,
-    ``psi`` in [0, pi] the swing angle, ``theta_geom = atan2(u.e2, u.e1)`` the circumduction
-    and ``tau_geom`` the twist angle about ``a`` in [-pi, pi]."""
+@njit(cache=True, inline="always")
+def swing_angles_nb(qw, qx, qy, qz, p):  # pragma: no cover - compiled
+    """The swing part of :func:`ball_angles_nb`: ``(theta_geom, psi, ux, uy, uz)`` with
+    ``u = q a q*`` the swung long axis, ``psi`` in [0, pi] the swing angle and
+    ``theta_geom = atan2(u.e2, u.e1)`` the circumduction."""
     ax, ay, az = p[0], p[1], p[2]
     ux, uy, uz = rotate_nb(qw, qx, qy, qz, ax, ay, az)
     c = ux * ax + uy * ay + uz * az
@@ -238,7 +237,16 @@ def ball_angles_nb(qw, qx, qy, qz, p):  # pragma: no cover - compiled
     cz = ax * uy - ay * ux
     psi = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), c)
     theta = math.atan2(ux * p[6] + uy * p[7] + uz * p[8], ux * p[3] + uy * p[4] + uz * p[5])
-    tau = hinge_angle_nb(qw, qx, qy, qz, ax, ay, az)
+    return theta, psi, ux, uy, uz
+
+
+@njit(cache=True)
+def ball_angles_nb(qw, qx, qy, qz, p):  # pragma: no cover - compiled
+    """Geometric swing-twist angles of the relative rotation ``q`` of a ball joint:
+    ``(theta_geom, psi, tau_geom, ux, uy, uz)`` (:func:`swing_angles_nb`) with ``tau_geom``
+    the twist angle about ``a`` in [-pi, pi]."""
+    theta, psi, ux, uy, uz = swing_angles_nb(qw, qx, qy, qz, p)
+    tau = hinge_angle_nb(qw, qx, qy, qz, p[0], p[1], p[2])
     return theta, psi, tau, ux, uy, uz
 
 
@@ -316,14 +324,8 @@ def clamp_ball_nb(qw, qx, qy, qz, p):  # pragma: no cover - compiled
         return qw, qx, qy, qz, False
     ax, ay, az = p[0], p[1], p[2]
     sw, sx, sy, sz, tw, tx, ty, tz, tau = swing_twist_nb(qw, qx, qy, qz, ax, ay, az)
-    # ball_angles_nb without its twist angle (the tau of swing_twist_nb, the same operations)
-    ux, uy, uz = rotate_nb(qw, qx, qy, qz, ax, ay, az)
-    c = ux * ax + uy * ay + uz * az
-    cx = ay * uz - az * uy
-    cy = az * ux - ax * uz
-    cz = ax * uy - ay * ux
-    psi = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), c)
-    theta = math.atan2(ux * p[6] + uy * p[7] + uz * p[8], ux * p[3] + uy * p[4] + uz * p[5])
+    # the twist angle is swing_twist_nb's tau (the same operations as ball_angles_nb's)
+    theta, psi, ux, uy, uz = swing_angles_nb(qw, qx, qy, qz, p)
     psimax = spline_eval_nb(p[P_SIDE] * theta, p, 0)
     lo = p[P_TW_LO]
     hi = p[P_TW_HI]
