@@ -28,6 +28,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 GF = str(ROOT / ".venv" / "bin" / "gaitflow")
+PIPELINE = str(ROOT / "pipelines" / "foot_path.yaml")
 
 
 def _run(*args: str) -> None:
@@ -73,7 +74,7 @@ def sim(args) -> None:
     _run("simulate", "-o", str(rec), *opts)
     for side in ("left", "right"):
         out = tmp / f"out_{side}.mcap"
-        _run("run", str(ROOT / "pipelines" / "foot_path.yaml"), "-i", str(rec), "-o", str(out),
+        _run("run", args.pipeline, "-i", str(rec), "-o", str(out),
              "--set", f"rec.side={side}", *args.set)
         s = _read(str(out), ["/gait/events", "/gait/strides", f"/truth/{side}/events",
                              f"/truth/{side}/strides"])
@@ -120,7 +121,7 @@ def ipol(args) -> None:
         _run("import", "--format", "xsens", "--segment", f"left.foot={d / (name + '_lf.txt')}",
              "--segment", f"right.foot={d / (name + '_rf.txt')}", "-o", str(rec))
         out = tmp / f"{name}.out.mcap"
-        _run("run", str(ROOT / "pipelines" / "foot_path.yaml"), "-i", str(rec), "-o",
+        _run("run", args.pipeline, "-i", str(rec), "-o",
              str(out), "--set", "rec.side=all", *args.set)
         from gaitflow.recording import read_recording
 
@@ -252,9 +253,11 @@ def main() -> None:
     a.add_argument("--turn-deg", type=float, default=10.0)
     a.add_argument("--option", action="append", default=[])
     a.add_argument("--set", action="append", default=[])
+    a.add_argument("--pipeline", default=PIPELINE)
     b = sub.add_parser("ipol")
     b.add_argument("dir")
     b.add_argument("--set", action="append", default=[])
+    b.add_argument("--pipeline", default=PIPELINE)
     c = sub.add_parser("markers")
     c.add_argument("dir")
     args = ap.parse_args()
