@@ -85,7 +85,7 @@ def gaitflow_simulated_walk(options: dict) -> Any:
 def gaitflow_prepare_run(components: list, hooks: Any, quiet: bool) -> None:
     """Called by the engine before a run's first block with the graph's stages, sources and
     sinks (instances) and the hook relay: the ``gaitflow_jit`` plugin compiles their numba
-    kernels (:mod:`gaitflow.jit`) here, with a notice and a progress bar unless ``quiet``."""
+    kernels (:mod:`gaitflow.kin.jit`) here, with a notice and a progress bar unless ``quiet``."""
 
 
 @hookspec

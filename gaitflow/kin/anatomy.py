@@ -40,7 +40,7 @@ import math
 import numpy as np
 
 from gaitflow.kin import quat
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 from gaitflow.kin.quat import _normalize4_nb, _rows, mul_nb
 
 

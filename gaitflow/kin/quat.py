@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 
 __all__ = ["mul", "conj", "rotate", "from_axis_angle", "to_matrix", "from_matrix", "normalize",
            "angle", "identity", "mul_nb", "rotate_nb", "from_two_vectors", "yaw_of",
