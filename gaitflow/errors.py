@@ -8,11 +8,23 @@ Every problem the user can fix (bad file, bad field, bad parameter) is raised as
 from __future__ import annotations
 
 __all__ = ["GaitflowError", "InputError", "PipelineError", "RunError", "Problem",
-           "CodeLocation", "original_exception", "plugin_frame"]
+           "CodeLocation", "original_exception", "plugin_frame", "did_you_mean"]
 
+import difflib
 import os
 from dataclasses import dataclass
 from typing import Iterable, NamedTuple
+
+
+def did_you_mean(name: object, known: Iterable[str], otherwise: str, n: int = 1,
+                 cutoff: float = 0.6, prefix: str = "") -> str:
+    """The fix for an unknown ``name``: "did you mean 'a' or 'b'?" with the ``n`` closest of
+    ``known`` (written ``prefix`` + name, unquoted, when a prefix is given), else
+    ``otherwise``."""
+    close = difflib.get_close_matches(str(name), list(known), n=n, cutoff=cutoff)
+    if not close:
+        return otherwise
+    return f"did you mean {' or '.join(prefix + c if prefix else repr(c) for c in close)}?"
 
 
 @dataclass

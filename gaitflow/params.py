@@ -32,15 +32,12 @@ class Param:
 
     def __post_init__(self) -> None:
         if self.type not in TYPES:  # Param("flaot", ...) fails where the plugin declares it
-            import difflib
+            from .errors import GaitflowError, did_you_mean
 
-            from .errors import GaitflowError
-
-            close = difflib.get_close_matches(str(self.type), TYPES, n=1)
             raise GaitflowError(f"unknown parameter type {self.type!r} in Param({self.type!r}, "
                                 f"{self.default!r}, ...)", field="type",
-                                fix=(f"did you mean {close[0]!r}? " if close else "")
-                                + f"the types are {', '.join(TYPES)}")
+                                fix=(did_you_mean(self.type, TYPES, "") +
+                                     f" the types are {', '.join(TYPES)}").strip())
 
     def describe(self) -> str:
         parts = [self.type]

@@ -22,7 +22,7 @@ import pluggy
 
 from . import hookspecs
 from ._lazy import lazy_exports
-from .errors import GaitflowError
+from .errors import GaitflowError, did_you_mean
 
 KINDS = ("types", "stages", "sources", "sinks", "readers", "metrics", "executors", "formats")
 
@@ -57,10 +57,8 @@ class KindRegistry:
 
     def get(self, name: str) -> Any:
         if name not in self.items:
-            close = difflib.get_close_matches(name, self.items, n=3, cutoff=0.5)
-            hint = f"did you mean {' or '.join(map(repr, close))}?" if close else (
-                f"known: {', '.join(sorted(self.items)) or 'none'}")
-            raise KeyError(f"unknown {self.kind[:-1]} {name!r}; {hint}")
+            raise KeyError(f"unknown {self.kind[:-1]} {name!r}; " + did_you_mean(
+                name, self.items, f"known: {', '.join(sorted(self.items)) or 'none'}", 3, 0.5))
         return self.items[name]
 
     def suggest(self, name: str) -> list[str]:

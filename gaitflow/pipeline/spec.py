@@ -23,7 +23,6 @@ from __future__ import annotations
 
 __all__ = ["Pipeline", "load_pipeline", "validate", "build_graph", "parse_set"]
 
-import difflib
 import graphlib
 import hashlib
 import json
@@ -36,7 +35,7 @@ from typing import Any
 import yaml
 
 from ..engine import Graph, Node, SinkSpec
-from ..errors import PipelineError, Problem
+from ..errors import PipelineError, Problem, did_you_mean
 from ..registry import Registry
 from ..stage import Port
 from .yamlmarks import MDict, load_marked, load_plain, mark_of, read_yaml_file
@@ -135,11 +134,8 @@ def _node_of(doc: Any, parts: list[str]) -> tuple[str, str, list[str]] | None:
 
 def _unknown_id(doc: Any, item: str, nid: str, fix: str | None = None) -> PipelineError:
     known = [k for s in ("stages", "sources", "sinks") for k in (doc.get(s) or {})]
-    close = difflib.get_close_matches(nid, known, n=3)
-    return PipelineError(
-        f"--set {item!r}: no stage, source or sink named {nid!r}", file="--set",
-        fix=fix or (f"did you mean {' or '.join(map(repr, close))}?" if close else
-                    f"known ids: {', '.join(known)}"))
+    return PipelineError(f"--set {item!r}: no stage, source or sink named {nid!r}", file="--set",
+                         fix=fix or did_you_mean(nid, known, f"known ids: {', '.join(known)}", 3))
 
 
 def _set_in(doc: Any, item: str, parts: list[str], value: Any) -> None:
@@ -200,12 +196,11 @@ def _merge(base: dict, over: dict) -> None:
 def _apply_variant(doc: MDict, name: str, file: str) -> None:
     variants = doc.get("variants") or {}
     if name not in variants:
-        close = difflib.get_close_matches(name, list(variants), n=3)
         line, col = mark_of(doc, "variants")
         raise PipelineError(
             f"unknown variant {name!r}", file=file, line=line, col=col, field="variants",
-            fix=(f"did you mean {' or '.join(map(repr, close))}?" if close else
-                 f"variants in this file: {', '.join(variants) or 'none'}"))
+            fix=did_you_mean(name, variants, f"variants in this file: "
+                                             f"{', '.join(variants) or 'none'}", 3))
     var = variants[name] or {}
     sections = {s: var[s] for s in ("sources", "stages", "sinks") if s in var}
     if not sections:  # shorthand: {stage_id: {...}}
@@ -215,12 +210,10 @@ def _apply_variant(doc: MDict, name: str, file: str) -> None:
             nodes = doc.get(section) or {}
             if sid not in nodes:
                 line, col = mark_of(overrides, sid)
-                close = difflib.get_close_matches(sid, list(nodes), n=3)
                 raise PipelineError(
                     f"variant {name!r} overrides {section[:-1]} {sid!r}, which the pipeline "
                     "does not have", file=file, line=line, col=col,
-                    fix=(f"did you mean {' or '.join(map(repr, close))}?" if close else
-                         "variants may only change existing stages"))
+                    fix=did_you_mean(sid, nodes, "variants may only change existing stages", 3))
             _merge(nodes[sid], over or {})
 
 
@@ -325,10 +318,8 @@ def _check(pl: Pipeline, reg: Registry, live: bool = False) -> _Checked:
     doc.expansions = _expand(doc, getattr(pl.doc, "pending_sets", []), reg)
     for k in doc:
         if k not in TOP_KEYS:
-            close = difflib.get_close_matches(str(k), TOP_KEYS, n=1)
-            problem(f"unknown top-level key {k!r}", doc, k,
-                    fix=f"did you mean {close[0]!r}?" if close else
-                    f"allowed keys: {', '.join(sorted(TOP_KEYS))}")
+            problem(f"unknown top-level key {k!r}", doc, k, fix=did_you_mean(
+                k, TOP_KEYS, f"allowed keys: {', '.join(sorted(TOP_KEYS))}"))
     version = doc.get("gaitflow")
     if version is None:
         problem("missing format version 'gaitflow: 1'", doc, None,
@@ -369,10 +360,9 @@ def _check(pl: Pipeline, reg: Registry, live: bool = False) -> _Checked:
                 continue
             for k in spec:
                 if k not in NODE_KEYS[section]:
-                    close = difflib.get_close_matches(str(k), NODE_KEYS[section], n=1)
                     problem(f"unknown key {k!r} in {section[:-1]} {nid!r}", spec, k,
-                            fix=f"did you mean {close[0]!r}?" if close else
-                            f"allowed: {', '.join(sorted(NODE_KEYS[section]))}")
+                            fix=did_you_mean(k, NODE_KEYS[section], "allowed: " + ", ".join(
+                                sorted(NODE_KEYS[section]))))
             uses = spec.get("uses")
             if not uses:
                 problem(f"{section[:-1]} {nid!r} has no 'uses:'", nodes, nid,
@@ -381,11 +371,10 @@ def _check(pl: Pipeline, reg: Registry, live: bool = False) -> _Checked:
                 continue
             kreg = kinds[section]
             if uses not in kreg:
-                close = kreg.suggest(str(uses))
                 problem(f"unknown {section[:-1]} {uses!r}", spec, "uses", True,
-                        fix=(f"did you mean {' or '.join(map(repr, close))}?" if close else
-                             f"see `gaitflow plugins` for the {section} available; a plugin "
-                             "file can be added with --plugins PATH"))
+                        fix=did_you_mean(uses, kreg.items, f"see `gaitflow plugins` for the "
+                                         f"{section} available; a plugin file can be added "
+                                         "with --plugins PATH", 3, 0.5))
                 unresolved.add(nid)
                 continue
             cls = kreg.get(uses)
@@ -397,10 +386,9 @@ def _check(pl: Pipeline, reg: Registry, live: bool = False) -> _Checked:
             good = True
             for pname, pval in params.items():
                 if pname not in cls.params:
-                    close = difflib.get_close_matches(str(pname), list(cls.params), n=1)
                     problem(f"{uses} has no parameter {pname!r}", params, pname,
-                            fix=f"did you mean {close[0]!r}?" if close else
-                            f"its parameters: {', '.join(cls.params) or 'none'}")
+                            fix=did_you_mean(pname, cls.params, "its parameters: "
+                                             f"{', '.join(cls.params) or 'none'}"))
                     good = False
                     continue
                 if isinstance(pval, str) and "${" in pval:
@@ -447,10 +435,8 @@ def _check(pl: Pipeline, reg: Registry, live: bool = False) -> _Checked:
         deps[nid] = set()
         for port, ref in inputs.items():
             if port not in cls.inputs:
-                close = difflib.get_close_matches(str(port), list(cls.inputs), n=1)
                 problem(f"{spec['uses']} has no input port {port!r}", inputs, port,
-                        fix=f"did you mean {close[0]!r}?" if close else
-                        f"its inputs: {', '.join(cls.inputs)}")
+                        fix=did_you_mean(port, cls.inputs, f"its inputs: {', '.join(cls.inputs)}"))
                 continue
             if not isinstance(ref, str) or "." not in ref:
                 problem(f"input {port!r} = {ref!r} must be 'ID.PORT'", inputs, port, True,
@@ -460,16 +446,13 @@ def _check(pl: Pipeline, reg: Registry, live: bool = False) -> _Checked:
             if src_id not in out_ports:
                 if src_id in unresolved:  # its unknown class is the problem already reported
                     continue
-                close = difflib.get_close_matches(src_id, list(out_ports), n=1)
                 problem(f"input {port!r} refers to unknown id {src_id!r}", inputs, port, True,
-                        fix=f"did you mean {close[0]!r}?" if close else
-                        f"known ids: {', '.join(out_ports)}")
+                        fix=did_you_mean(src_id, out_ports, f"known ids: {', '.join(out_ports)}"))
                 continue
             if src_port not in out_ports[src_id]:
-                close = difflib.get_close_matches(src_port, list(out_ports[src_id]), n=1)
                 problem(f"{src_id!r} has no output {src_port!r}", inputs, port, True,
-                        fix=f"did you mean {src_id}.{close[0]}?" if close else
-                        f"its outputs: {', '.join(out_ports[src_id])}")
+                        fix=did_you_mean(src_port, out_ports[src_id], "its outputs: "
+                                         f"{', '.join(out_ports[src_id])}", prefix=src_id + "."))
                 continue
             why = out_ports[src_id][src_port].type.compatible_with(cls.inputs[port].type)
             if why:
