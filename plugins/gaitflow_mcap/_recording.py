@@ -315,7 +315,7 @@ class RecordingWriter:
             if not self._fh.closed:
                 self._fh.close()
         if ok:
-            os.replace(self.partial_path, self.path)
+            _replace(self.partial_path, self.path)
             try:  # make the rename itself durable
                 dfd = os.open(self.path.parent if str(self.path.parent) else ".", os.O_RDONLY)
                 try:
@@ -330,6 +330,56 @@ class RecordingWriter:
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         self.close(ok=exc_type is None)
+
+
+_RELEASE_MIN_BYTES = 16 << 20
+"""Replaced outputs at least this large have their blocks released by a helper process."""
+
+
+def _replace(src: Path, dst: Path) -> None:
+    """``os.replace(src, dst)``, with the blocks of the file ``dst`` held before released
+    beside the caller instead of inside the rename.
+
+    Renaming over a file frees its blocks in the system call, and on a file system mounted
+    with ``discard`` (online TRIM) that takes ~0.4 ms per MB: 0.13 s for the 300 MB output of
+    an hour's run, every time a run is repeated onto the same output.  The old file is opened
+    first, so the rename only drops its name; a ``cat`` child holding the same open file then
+    releases it when it exits, on another core, after this process has closed its copy.  What
+    a reader sees is unchanged (the name points to the new, fsynced file the moment the rename
+    returns); if the helper cannot start, this process closes the file itself (as before)."""
+    old = -1
+    if os.name == "posix":
+        try:
+            st = os.lstat(dst)
+            import stat
+
+            if stat.S_ISREG(st.st_mode) and st.st_nlink == 1 and st.st_size >= _RELEASE_MIN_BYTES:
+                old = os.open(dst, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | os.O_CLOEXEC)
+        except OSError:
+            old = -1
+    try:
+        os.replace(src, dst)
+    except BaseException:
+        if old >= 0:
+            os.close(old)
+        raise
+    if old < 0:
+        return
+    try:
+        import subprocess
+
+        _HELPERS[:] = [h for h in _HELPERS if h.poll() is None]  # reap the earlier ones
+        helper = subprocess.Popen(["cat"], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, pass_fds=(old,))
+    except (OSError, ValueError):
+        os.close(old)  # no helper: release it here
+        return
+    os.close(old)  # the helper still holds it: cheap
+    helper.stdin.close()  # type: ignore[union-attr]  # EOF: cat exits and releases the file
+    _HELPERS.append(helper)  # not waited for: reaped by the next call (or by init)
+
+
+_HELPERS: list = []
 
 
 def write_recording(path: str | os.PathLike[str], streams: dict[str, tuple[StreamInfo, Block]],
