@@ -31,7 +31,7 @@ de-drift: ``docs/stance-and-foot-path.md``.
 """
 from __future__ import annotations
 
-__all__ = ["EskfZupt", "rts_swing"]
+__all__ = ["EskfZupt", "rts_swing", "runs_block"]
 
 import math
 from typing import Any
@@ -175,13 +175,75 @@ def rts_swing(aw, dt, g, acc_noise, gyro_noise, sig_v0, sig_tilt0, zupt_sigma, l
             vel[k, c] -= dv
 
 
+@kernel("(b1[::1], f8[:, ::1], i8[::1], i8, b1, i8, b1, f8, f8, f8, f8, f8, f8, f8, b1, f8, "
+        "f8[::1], f8[:, ::1], i8[::1])", cost=2.5)
+def runs_block(st, aw, ends, i, final, max_n, lost, dt, g, acc_noise, gyro_noise, sig_v0,
+               sig_tilt0, zupt_sigma, level, level_sigma, p, out, state):  # pragma: no cover
+    """The stance and swing runs of a buffer from sample ``i`` (what
+    :meth:`EskfZupt._run` does run by run, in one call): stance runs get the position ``p``
+    (3,) and zero velocity, each swing between two stance samples is smoothed by
+    :func:`rts_swing` and moves ``p`` (with ``level``: not its height), a swing longer than
+    ``max_n`` samples is NaN up to the next stance (``lost``: already in one).  ``ends``: the
+    end of every run (the last is ``n``).  ``state`` gets ``[keep, lost]``: the first sample
+    kept for the next call (``n``: none; the anchor of an open swing otherwise)."""
+    n = st.shape[0]
+    keep = n
+    r = 0
+    while i < n:
+        while ends[r] <= i:
+            r += 1
+        e = ends[r]  # the run i..e-1
+        if st[i]:
+            lost = False
+            for k in range(i, e):
+                for c in range(3):
+                    out[k, c] = p[c]
+                    out[k, 3 + c] = 0.0
+            i = e
+            continue
+        if lost:
+            i = e
+            continue
+        if e - i > max_n:
+            lost = True
+            i = e
+            continue
+        if e >= n:
+            if not final:
+                keep = i - 1
+            break
+        a = i - 1
+        m1 = e - a + 1
+        seg = np.empty((m1, 3))
+        for k in range(m1):
+            for c in range(3):
+                seg[k, c] = aw[a + k, c]
+        pos = np.empty((m1, 3))
+        vel = np.empty((m1, 3))
+        rts_swing(seg, dt, g, acc_noise, gyro_noise, sig_v0, sig_tilt0, zupt_sigma, level,
+                  level_sigma, pos, vel)
+        for k in range(1, m1 - 1):
+            for c in range(3):
+                out[a + k, c] = p[c] + pos[k, c]
+                out[a + k, 3 + c] = vel[k, c]
+        e0 = p[0] + pos[m1 - 1, 0]
+        e1 = p[1] + pos[m1 - 1, 1]
+        e2 = p[2] if level else p[2] + pos[m1 - 1, 2]
+        p[0] = e0
+        p[1] = e1
+        p[2] = e2
+        i = e
+    state[0] = keep
+    state[1] = 1 if lost else 0
+
+
 class EskfZupt(Stage):
     """Foot path by an error-state Kalman filter (position, velocity, attitude error) with
     zero-velocity updates at each stance and an RTS smoother over each swing; optional level
     floor.  Output in the world frame (Z up), origin = the sensor at the first stance."""
 
     name = "gaitflow.eskf_zupt"
-    kernels = (K.world_acceleration, rts_swing)
+    kernels = (K.world_acceleration, rts_swing, runs_block)
     version = "1"
     same_grid = True
     inputs = {
@@ -287,6 +349,19 @@ class EskfZupt(Stage):
             self.started_ = bool(len(hits))
             i = i + int(hits[0]) if len(hits) else n
         ends = np.append(np.flatnonzero(st[1:] != st[:-1]) + 1, n)  # end of each run
+        if self.level_floor is not True and self.level_floor is not False or i >= n:
+            pass  # level_floor "auto" (two passes per swing): run by run below
+        else:  # every run in one kernel call: the same arithmetic, the same order
+            state = np.zeros(2, np.int64)
+            p = np.array(self.p_, np.float64)
+            runs_block(np.ascontiguousarray(st), np.ascontiguousarray(aw), ends, i, final,
+                       self.max_n_, self.lost_, self.dt_, self.gravity, self.acc_noise,
+                       self.gyro_noise, self.velocity_sigma,
+                       math.radians(self.tilt_sigma_deg), self.zupt_sigma,
+                       self.level_floor is True, self.level_sigma, p, out, state)
+            self.p_, self.lost_ = p, bool(state[1])
+            keep = int(state[0])
+            i = n
         while i < n:
             e = int(ends[np.searchsorted(ends, i, side="right")])  # the run i..e-1
             if st[i]:
