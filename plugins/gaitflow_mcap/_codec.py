@@ -360,6 +360,29 @@ class ChannelCodec:
             return False
         return bool(np.array_equal(regular_times(len(t), self.rate_hz, first_index, t0_ns), t))
 
+    def on_grid_each(self, first_index: int, t: np.ndarray, t0_ns: int, m: int
+                     ) -> np.ndarray | None:
+        """:meth:`on_grid` of every message of ``m`` rows in ``t`` (``len(t)`` a multiple of
+        ``m``; message ``k`` starts at row ``first_index + k m``) at once, or None when the
+        grid's period is not a whole number of ns (then ask :meth:`on_grid` per message).
+        The same answers: rows ``i..i+m-1`` lie on the grid exactly when row ``i`` does and
+        every step inside the message is the period (int64 arithmetic, wrapping alike)."""
+        n = len(t)
+        if not self.rate_hz or not n or n % m:
+            return None
+        period = 1e9 / self.rate_hz
+        if not (period == int(period) and (first_index + n) * period < 2.0 ** 53):
+            return None
+        p = int(period)
+        starts = np.arange(first_index, first_index + n, m, dtype=np.int64) * p + t0_ns
+        ok = t[::m] == starts
+        if m > 1:
+            steps = np.empty(n, bool)
+            np.equal(t[1:] - t[:-1], p, out=steps[:-1])
+            steps[m - 1::m] = True  # the step from one message to the next does not count
+            ok &= steps.reshape(-1, m).all(axis=1)
+        return ok
+
     def encode_parts(self, first_index: int, t: np.ndarray, v: np.ndarray,
                      t0_ns: int | None = None) -> tuple[list[Any], int]:
         """The message for rows ``t``/``v`` (already prepared) as a list of buffers and their

@@ -238,17 +238,32 @@ class RecordingWriter:
             out.pend_t, out.pend_v, out.pend_rows = [], [], 0
             n = len(t)
         full = n - n % m
-        for i in range(0, full, m):
-            self._emit(out, t[i:i + m], v[i:i + m])
+        grid = None
+        if full > m and out.codec.rate_hz:  # the grid test of every message at once
+            if out.rows == 0:
+                out.grid_t0 = int(t[0])
+            if out.grid_t0 is not None:
+                grid = out.codec.on_grid_each(out.rows, t[:full], out.grid_t0, m)
+        if grid is None:
+            for i in range(0, full, m):
+                self._emit(out, t[i:i + m], v[i:i + m])
+        else:
+            for k, i in enumerate(range(0, full, m)):
+                self._emit(out, t[i:i + m], v[i:i + m], bool(grid[k]))
         if full < n:
             out.pend_t, out.pend_v, out.pend_rows = [t[full:].copy()], [v[full:].copy()], n - full
 
-    def _emit(self, out: _Out, t: np.ndarray, v: np.ndarray) -> None:
+    def _emit(self, out: _Out, t: np.ndarray, v: np.ndarray,
+              on_grid: bool | None = None) -> None:
+        """One message of rows ``t``/``v``; ``on_grid``: the answer of the codec's
+        ``on_grid`` for them when already known."""
         grid = None
         if out.codec.rate_hz:
             if out.rows == 0:
                 out.grid_t0 = int(t[0])
-            if out.grid_t0 is not None and out.codec.on_grid(out.rows, t, out.grid_t0):
+            if on_grid is None and out.grid_t0 is not None:
+                on_grid = out.codec.on_grid(out.rows, t, out.grid_t0)
+            if on_grid:
                 grid = out.grid_t0
         parts, size = out.codec.encode_parts(out.rows, t, v, grid)
         log_time = max(int(t[0]), 0)  # MCAP times are unsigned; exact times are in the block
