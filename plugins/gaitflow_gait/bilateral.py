@@ -88,20 +88,50 @@ def stance_positions(intervals: np.ndarray, t_s: np.ndarray, pos: np.ndarray
     """Rows ``[t_start, t_end, x, y, z]`` of the stance intervals (``(k, 2)`` [s]) with the
     mean of the finite rows of ``pos`` (n, >= 3) [m] at times ``t_s`` inside each, and the
     count of intervals left out (no finite position inside: e.g. the open end)."""
-    out = []
     skipped = 0
     if len(t_s) == 0:
         return np.zeros((0, 5)), int(len(intervals))
-    ok = np.isfinite(pos[:, :3]).all(axis=1)
+    if not len(intervals):
+        return np.zeros((0, 5)), 0
     lo = np.searchsorted(t_s, intervals[:, 0], "left")
     hi = np.searchsorted(t_s, intervals[:, 1], "right")
-    for (a, b), i, j in zip(intervals, lo, hi):
-        sel = ok[i:j]
+    # intervals whose rows are all finite (the usual case): their sums at once, by
+    # np.add.reduceat over the rows (row after row, as mean(axis=0) adds them), divided by
+    # the count as mean() does; the others one by one, over their finite rows
+    n = len(pos)
+    cnt = np.maximum(hi - lo, 0)
+    fin = np.isfinite(pos[:, :3])
+    if fin.all():  # (one pass; a test per row is 20x slower)
+        ok = None
+        full = cnt > 0
+    else:
+        ok = fin[:, 0] & fin[:, 1] & fin[:, 2]
+        nbad = np.concatenate([[0], np.cumsum(~ok)])
+        full = (cnt > 0) & (nbad[np.maximum(hi, lo)] - nbad[lo] == 0)
+    res = np.empty((len(intervals), 5))
+    res[:, :2] = intervals[:, :2]
+    keep = full.copy()
+    if full.any():
+        if int(hi[full].max()) < n:
+            p3 = pos[:, :3]
+        else:  # reduceat's indices must be rows: one more, so that an interval may end last
+            p3 = np.empty((n + 1, 3))
+            p3[:n] = pos[:, :3]
+            p3[n] = 0.0
+        idx = np.empty(2 * int(full.sum()), np.intp)
+        idx[0::2], idx[1::2] = lo[full], hi[full]
+        sums = np.add.reduceat(p3, idx, axis=0)[0::2]
+        res[full, 2:] = sums / cnt[full][:, None]
+    for k in np.flatnonzero(~full):
+        i, j = int(lo[k]), int(hi[k])
+        sel = ok[i:j] if ok is not None else np.zeros(0, bool)  # (all finite: empty ones)
         if not sel.any():
             skipped += 1
             continue
-        out.append([a, b, *pos[i:j, :3][sel].mean(axis=0)])
-    return (np.array(out, float) if out else np.zeros((0, 5))), skipped
+        res[k, 2:] = pos[i:j, :3][sel].mean(axis=0)
+        keep[k] = True
+    out = res[keep]
+    return (out if len(out) else np.zeros((0, 5))), skipped
 
 
 def progression_angles(intervals: np.ndarray, pos_t_s: np.ndarray, pos: np.ndarray,
