@@ -1139,7 +1139,7 @@ def preload() -> None:
     """What the server imports and loads once before forking (kernels from numba's cache)."""
     sys.path[:0] = [str(ROOT), str(ROOT / "plugins")]
     import gaitflow.cli  # noqa: F401
-    from gaitflow.jit import all_kernels
+    from gaitflow.kin.jit import all_kernels
     from gaitflow_jit import compile_kernels
     from gaitflow.registry import get_registry
 

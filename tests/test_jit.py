@@ -1,4 +1,4 @@
-"""gaitflow.jit and the gaitflow_jit plugin: declared kernels import without numba, compile
+"""gaitflow.kin.jit and the gaitflow_jit plugin: declared kernels import without numba, compile
 with one notice (then quiet when cached), spread over worker processes, compile a strict
 helper once, and cache where they can: beside the sources, under NUMBA_CACHE_DIR, or in the
 user's cache directory when the package folder is not writable; without the plugin a run
@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 KERNELS_A = textwrap.dedent('''
     """Kernels of a test plugin."""
-    from gaitflow.jit import kernel
+    from gaitflow.kin.jit import kernel
 
 
     @kernel(strict=True, cost=0.1)
@@ -46,7 +46,7 @@ KERNELS_A = textwrap.dedent('''
 ''')
 
 KERNELS_B = textwrap.dedent('''
-    from gaitflow.jit import kernel
+    from gaitflow.kin.jit import kernel
 
 
     @kernel("(i8[::1],)", cost=0.5)
@@ -149,7 +149,7 @@ def test_the_first_call_of_a_kernel_compiles_it_without_the_engine(tmp_path):
 
 
 def test_signatures_are_strings():
-    from gaitflow.jit import kernel
+    from gaitflow.kin.jit import kernel
 
     with pytest.raises(TypeError, match="strings"):
         kernel(float)
@@ -205,10 +205,10 @@ def test_a_writable_package_folder_caches_beside_the_sources(tmp_path):
 
 
 def test_the_bundled_stages_declare_what_they_compile():
-    """Every registered component that lists kernels names declared gaitflow.jit kernels
+    """Every registered component that lists kernels names declared gaitflow.kin.jit kernels
     with signatures (what the engine compiles ahead of a run), and the stages of the main
     pipeline all do."""
-    from gaitflow.jit import Kernel, kernels_of
+    from gaitflow.kin.jit import Kernel, kernels_of
     from gaitflow.registry import get_registry
 
     reg = get_registry()
@@ -296,3 +296,13 @@ def test_a_run_that_writes_foxglove_channels_compiles_the_encoder_loops_with_its
             "gaitflow_viz._foxglove:_fill_loop"} <= loops
     assert not any(k.startswith("gaitflow_viz.") for k in without)
     assert set(without) == set(with_viz) - loops and len(set(with_viz)) == len(with_viz)
+
+
+def test_the_old_import_path_is_the_same_module():
+    """``gaitflow.jit`` (where plugins declared kernels before the library moved to
+    ``gaitflow.kin``) is the same module, so kernels declared either way are one registry."""
+    import gaitflow.jit as old
+    import gaitflow.kin.jit as new
+    from gaitflow.jit import kernel
+
+    assert old is new and kernel is new.kernel and old.Kernel is new.Kernel

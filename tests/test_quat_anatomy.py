@@ -342,7 +342,7 @@ def test_scalar_kernels_for_compiled_loops():
 # ------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("modname", ["gaitflow.kin.quat", "gaitflow.kin.anatomy", "gaitflow_ik._kernels"])
 def test_kernels_are_cached_on_disk(modname):
-    from gaitflow.jit import kernels_in
+    from gaitflow.kin.jit import kernels_in
     ks = {k.__qualname__: k for k in kernels_in(modname)}
     assert len(ks) >= 5
     not_cached = [k for k, d in ks.items() if type(d.dispatcher._cache).__name__ == "NullCache"]
@@ -351,10 +351,10 @@ def test_kernels_are_cached_on_disk(modname):
 
 def test_importing_compiles_nothing():
     """Importing the kernel modules does not even import numba; the kernels are declared
-    (gaitflow.jit) and compile on first use."""
+    (gaitflow.kin.jit) and compile on first use."""
     code = ("import sys, gaitflow_ik, gaitflow.kin.quat as q, gaitflow.kin.anatomy as a, "
             "gaitflow_ik._kernels as k\n"
-            "from gaitflow.jit import Kernel\n"
+            "from gaitflow.kin.jit import Kernel\n"
             "ks = [v for m in (q, a, k) for v in vars(m).values() if isinstance(v, Kernel)]\n"
             "print(len(ks), 'numba' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

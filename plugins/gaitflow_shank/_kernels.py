@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 
 __all__ = ["lowpass_kernel", "swing_peaks", "first_local_min", "last_local_min",
            "parabola_offset"]

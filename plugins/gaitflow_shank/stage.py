@@ -54,7 +54,7 @@ class ShankEvents(Stage):
     """
 
     name = "gaitflow.shank_events"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     kernels = (K.swing_peaks, K.last_local_min, K.first_local_min)
     version = "1"
     same_grid = True
