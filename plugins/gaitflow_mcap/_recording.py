@@ -184,6 +184,8 @@ class RecordingWriter:
                                          data=resolved_yaml.encode("utf-8"))
             self._fh.flush()
         except BaseException:
+            if getattr(self, "mcap", None) is not None:
+                self.mcap.stop_sync()
             self._fh.close()
             raise
 
@@ -322,11 +324,13 @@ class RecordingWriter:
             self._fh.flush()
             os.fsync(self._fh.fileno())
         except OSError as exc:
+            self.mcap.stop_sync()
             self._fh.close()
             raise InputError(f"cannot finish {self.partial_path.name}: {exc.strerror or exc}",
                              file=str(self.path), fix="check the free disk space and the "
                                                       "folder's permissions") from None
         finally:
+            self.mcap.stop_sync()  # (stopped by finish(); not when something failed before)
             if not self._fh.closed:
                 self._fh.close()
         if ok:

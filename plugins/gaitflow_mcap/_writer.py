@@ -128,6 +128,8 @@ class _IOThread:
 
     depth = 3  # chunk buffers: one being filled, two queued or being written
     lag = 8 << 20  # bytes whose disk write may still be running (see _writeback)
+    sync_s = 0.25  # see _sync
+    sync_bytes = 4 << 20
 
     def __init__(self, fd: int, size: int) -> None:
         self.fd = fd
@@ -141,6 +143,12 @@ class _IOThread:
         self.durable = 0  # bytes [0, durable) on the disk
         self.thread = threading.Thread(target=self._run, name="gaitflow-mcap-io", daemon=True)
         self.thread.start()
+        self.stop = threading.Event()
+        self.syncer: threading.Thread | None = None
+        if hasattr(os, "fdatasync"):
+            self.syncer = threading.Thread(target=self._sync, name="gaitflow-mcap-sync",
+                                           daemon=True)
+            self.syncer.start()
 
     def buffer(self) -> bytearray:
         """A free chunk buffer (waits for the thread when all of them are queued)."""
@@ -169,7 +177,34 @@ class _IOThread:
     def close(self) -> None:
         self.jobs.put(None)
         self.thread.join()
+        self._stop_sync()
         self.check()
+
+    def _stop_sync(self) -> None:
+        self.stop.set()
+        if self.syncer is not None:
+            self.syncer.join()  # before the caller may close the file descriptor
+            self.syncer = None
+
+    def _sync(self) -> None:
+        """Every ``sync_s`` while the file grows by ``sync_bytes``: ``fdatasync`` (off the
+        caller's thread, the GIL released).  The disk writes are started and waited for
+        chunk by chunk (:meth:`_writeback`); what a final ``fsync`` would still wait for is
+        the file system's journal (the file's size and new blocks): 0.2-0.3 s after writing
+        300 MB on ext4, 0.01 s once this has committed it as the file grew.  An error is the
+        writer's (raised by :meth:`check`): an fsync reports a write error only once."""
+        done = 0
+        while not self.stop.wait(self.sync_s):
+            pos = self.pos
+            if pos - done < self.sync_bytes or self.error is not None:
+                continue
+            try:
+                os.fdatasync(self.fd)
+            except OSError as exc:
+                if self.error is None:
+                    self.error = exc
+                return
+            done = pos
 
     def _run(self) -> None:
         while True:
@@ -517,6 +552,11 @@ class McapWriter:
             if cid in self._bulk:
                 data, count = self._message_index(cid, recs)
                 rb.write(data)
+            elif len(recs) > 16:  # what MessageIndex.write writes, with numpy
+                body = np.array(recs, "<u8").tobytes()
+                rb.write(struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 2 + 4 + len(body), cid,
+                                     len(body)) + body)
+                count = len(recs)
             else:
                 MessageIndex(channel_id=cid, records=recs).write(rb)
                 count = len(recs)
@@ -565,8 +605,21 @@ class McapWriter:
                             _SYNC_FILE_RANGE_WRITE) == 0:
             self._synced = self._pos
 
+    def stop_sync(self) -> None:
+        """Stop the periodic ``fdatasync`` of ``direct`` mode (:meth:`finish` does; call it
+        before closing the file when :meth:`finish` is not called or fails)."""
+        if self._io is not None:
+            self._io._stop_sync()
+
     def finish(self) -> None:
         """Write the last chunk, the summary section and the footer."""
+        try:
+            self._finish()
+        except BaseException:
+            self.stop_sync()  # the caller closes the file next
+            raise
+
+    def _finish(self) -> None:
         if self._finished:
             return
         self._finish_chunk()
