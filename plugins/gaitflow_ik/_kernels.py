@@ -259,7 +259,7 @@ def ball_violation_nb(qw, qx, qy, qz, p):  # pragma: no cover - compiled
     """How far [rad] ``q`` lies outside the region: ``max(psi - psi_max(theta),
     tau_lo - tau, tau - tau_hi, 0)``."""
     theta, psi, tau, ux, uy, uz = ball_angles_nb(qw, qx, qy, qz, p)
-    psimax = spline_eval_nb(p[P_SIDE] * theta, p, 0)
+    psimax = _spline_eval(p[P_SIDE] * theta, p, P_BREAKS, int(p[P_N]), 0)
     v = max(psi - psimax, p[P_TW_LO] - tau, tau - p[P_TW_HI])
     return max(v, 0.0)
 
@@ -330,7 +330,8 @@ def clamp_ball_nb(qw, qx, qy, qz, p):  # pragma: no cover - compiled
     sw, sx, sy, sz, tw, tx, ty, tz, tau = swing_twist_nb(qw, qx, qy, qz, ax, ay, az)
     # the twist angle is swing_twist_nb's tau (the same operations as ball_angles_nb's)
     theta, psi, ux, uy, uz = swing_angles_nb(qw, qx, qy, qz, p)
-    psimax = spline_eval_nb(p[P_SIDE] * theta, p, 0)
+    # spline_eval_nb's work, calling the strict spline directly (no literal-0 specialisation)
+    psimax = _spline_eval(p[P_SIDE] * theta, p, P_BREAKS, int(p[P_N]), 0)
     lo = p[P_TW_LO]
     hi = p[P_TW_HI]
     swing_bad = psi > psimax
@@ -468,8 +469,10 @@ def _align(qw, qx, qy, qz, rw, rx, ry, rz):  # pragma: no cover - compiled
     return qw, qx, qy, qz
 
 
-# The CCD of one frame in three parts, on tuples of scalars, inlined into the loops (a frame
-# then costs no call).  The "state" tuple between the parts is (thigh wxyz, knee angle phi, cos
+# The CCD of one frame in three parts, on tuples of scalars, numba-inlined (inline="always")
+# into their one caller in each kernel (_general_frame, _ccd_frame): typed once there either
+# way, they then cost no compilation of their own (which would optimise and emit their code,
+# and that of everything they call, once more).  The "state" tuple between the parts is (thigh wxyz, knee angle phi, cos
 # and sin of phi / 2, knee xyz, shank wxyz, ankle xyz, error, initial error, clamped (0/1),
 # iterations): 21 floats.
 _NO_KNEE0 = (np.nan, 0.0, 0.0, 0.0)
@@ -539,7 +542,7 @@ def _knee_analytic(hip, target, lengths, knee_lo, knee_hi):  # pragma: no cover 
     return phi, math.cos(h), math.sin(h)
 
 
-@kernel()
+@kernel(inline="always")
 def _ccd_start(hip, qp, qt0, qs0, target, lengths, hipp, knee_lo, knee_hi, init,
                knee0):  # pragma: no cover - compiled
     """Warm start: the thigh clamped to the hip limits, the knee angle clamped to its range
@@ -567,7 +570,7 @@ def _ccd_start(hip, qp, qt0, qs0, target, lengths, hipp, knee_lo, knee_hi, init,
             1.0 if clamped else 0.0, 0.0)
 
 
-@kernel()
+@kernel(inline="always")
 def _ccd_iterate(st, hip, qp, target, lengths, hipp, knee_lo, knee_hi, tol, max_iter,
                  analytic, knee1):  # pragma: no cover - compiled
     """The iterations (knee step, hip step) from the warm-start state ``st``; returns the
@@ -630,7 +633,7 @@ def _ccd_iterate(st, hip, qp, target, lengths, hipp, knee_lo, knee_hi, tol, max_
             cl, float(it))
 
 
-@kernel()
+@kernel(inline="always")
 def _ccd_finish(st, qt0, qs0, qf0, lf, ankp, tol):  # pragma: no cover - compiled
     """The foot (measured orientation clamped to the ankle limits relative to the adjusted
     shank), the toe, the signs of the measured quaternions; returns ``(ankle xyz, toe xyz,
@@ -947,11 +950,11 @@ N_WORK = _X_ROWS + _R_ROWS
 """Rows of the scratch of :func:`ccd_stage_nb`: ``work`` is (N_WORK, :data:`CHUNK`)."""
 
 
-@kernel(inline="always")
+@kernel()
 def _fast_consts(p):  # pragma: no cover - compiled
     """The constants of :func:`surely_inside_nb` for a packed ball joint as a tuple: axis,
     e1, e2, side sign, the 8 octant bounds and the two half-twist tangents (bounds that
-    never accept when ``p`` has none)."""
+    never accept when ``p`` has none).  Compiled once for its two calls (hip, ankle)."""
     n = int(p[P_N])
     f = P_BREAKS + 1 + 5 * n
     if p.shape[0] >= f + N_FAST:
@@ -962,10 +965,15 @@ def _fast_consts(p):  # pragma: no cover - compiled
     return (p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9]) + t
 
 
-@kernel(inline="always")
+@kernel(error_model="numpy")
 def _inside_bf(qw, qx, qy, qz, k):  # pragma: no cover - compiled
     """:func:`surely_inside_nb` without branches (the same operations, so the same decision),
-    with the constants ``k`` of :func:`_fast_consts`: for the vectorised loop."""
+    with the constants ``k`` of :func:`_fast_consts`: for the vectorised loop.
+
+    This and the other ``_bf`` helpers are compiled once each and LLVM inlines them into
+    :func:`_fast_rows` (its loop still vectorises: same stage time), instead of numba copying
+    and typing their IR at every call site (``inline="always"``: 3 copies of this one);
+    ``error_model="numpy"`` keeps a division from adding an exception branch to the loop."""
     ax, ay, az = k[0], k[1], k[2]
     d = qx * ax + qy * ay + qz * az
     neg = qw < 0.0
@@ -992,7 +1000,7 @@ def _inside_bf(qw, qx, qy, qz, k):  # pragma: no cover - compiled
     return ok & (c > 0.0) & (s2 <= t * (c * c))
 
 
-@kernel(inline="always")
+@kernel(error_model="numpy")
 def _unit_bf(w, x, y, z):  # pragma: no cover - compiled
     """:func:`_unit` without branches."""
     n = math.sqrt(w * w + x * x + y * y + z * z)
@@ -1000,7 +1008,7 @@ def _unit_bf(w, x, y, z):  # pragma: no cover - compiled
     return _sel(use, w / n, w), _sel(use, x / n, x), _sel(use, y / n, y), _sel(use, z / n, z)
 
 
-@kernel(inline="always")
+@kernel(error_model="numpy")
 def _align_bf(qw, qx, qy, qz, rw, rx, ry, rz):  # pragma: no cover - compiled
     """:func:`_align` without branches; also returns whether ``q`` was negated."""
     neg = qw * rw + qx * rx + qy * ry + qz * rz < 0.0
@@ -1145,7 +1153,7 @@ def _fast_rows(X, R, m, lf, ls, lt, hk, ak, tol, max_iter):  # pragma: no cover 
 @kernel("(f8[:, ::1], i8[::1], i8, f8, f8[::1], i8[::1], f8[:, ::1], f8[::1], f8, "
         "f8[::1], f8[::1], f8, f8, f8[::1], f8, i8, b1, b1, f8[::1], f8[:, ::1], "
         "f8[:, ::1], f8[::1], f8[:, ::1])",
-        cost=10.5)
+        cost=9.6)
 def ccd_stage_nb(skel, t_ns, heading, stance_speed, sstate, t_prev, ring, hstate, min_travel,
                  lengths, hipp, knee_lo, knee_hi, ankp, tol, max_iter, warm_previous,
                  analytic, state, out_skel, ang_args, diag, work):  # pragma: no cover
