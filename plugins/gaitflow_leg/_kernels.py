@@ -198,6 +198,14 @@ def heading_half_nb(fx, fy):  # pragma: no cover - compiled
 # --------------------------------------------------------------------------------------------
 # gaitflow.stickleg: one call per block
 # --------------------------------------------------------------------------------------------
+@kernel(error_model="numpy")
+def _rotate(qw, qx, qy, qz, vx, vy, vz):  # pragma: no cover - compiled
+    """:func:`gaitflow.kin.quat.rotate_nb` (``q v q*``, the same operations) compiled once:
+    LLVM inlines it into the loops of :func:`stickleg_block` (they still vectorise), where
+    numba's ``inline="always"`` would copy and type its IR at each of the five calls."""
+    return rotate_nb(qw, qx, qy, qz, vx, vy, vz)
+
+
 TILE = 256
 """Rows per tile of :func:`stickleg_block`: its scratch stays in the first-level cache."""
 _ST = TILE + 8  # scratch row stride (not a multiple of the cache's set stride)
@@ -315,7 +323,7 @@ def _angles_tile(m, sgn, msgn, work):  # pragma: no cover - compiled
 
 @kernel("(f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[:, ::1], f8[::1], f8[::1], f8[::1], "
         "f8, b1, f8, f8[::1], f8[:, ::1], f8[:, ::1], f8[::1])",
-        cost=2.7, error_model="numpy")
+        cost=2.6, error_model="numpy")
 def stickleg_block(qf, qs, qt, pos, lengths, offset, origin, stance_speed, fixed, side_sign,
                    state, skel, ang, work):  # pragma: no cover - compiled
     """What ``gaitflow.stickleg`` computes for a block of n samples.
@@ -356,29 +364,29 @@ def stickleg_block(qf, qs, qt, pos, lengths, offset, origin, stance_speed, fixed
             k = 4 * i
             j = 6 * i
             fw, fx, fy, fz = f[k], f[k + 1], f[k + 2], f[k + 3]
-            rx, ry, rz = rotate_nb(fw, fx, fy, fz, ox, oy, oz)
+            rx, ry, rz = _rotate(fw, fx, fy, fz, ox, oy, oz)
             ax = (p[j] - rx) - gx
             ay = (p[j + 1] - ry) - gy
             az = (p[j + 2] - rz) - gz
             work[0 * _ST + i] = ax
             work[1 * _ST + i] = ay
             work[2 * _ST + i] = az
-            rx, ry, rz = rotate_nb(fw, fx, fy, fz, lf, 0.0, 0.0)
+            rx, ry, rz = _rotate(fw, fx, fy, fz, lf, 0.0, 0.0)
             work[3 * _ST + i] = ax + rx
             work[4 * _ST + i] = ay + ry
             work[5 * _ST + i] = az + rz
-            rx, ry, rz = rotate_nb(sh[k], sh[k + 1], sh[k + 2], sh[k + 3], 0.0, 0.0, ls)
+            rx, ry, rz = _rotate(sh[k], sh[k + 1], sh[k + 2], sh[k + 3], 0.0, 0.0, ls)
             kx = ax + rx
             ky = ay + ry
             kz = az + rz
             work[6 * _ST + i] = kx
             work[7 * _ST + i] = ky
             work[8 * _ST + i] = kz
-            rx, ry, rz = rotate_nb(th[k], th[k + 1], th[k + 2], th[k + 3], 0.0, 0.0, lt)
+            rx, ry, rz = _rotate(th[k], th[k + 1], th[k + 2], th[k + 3], 0.0, 0.0, lt)
             work[9 * _ST + i] = kx + rx
             work[10 * _ST + i] = ky + ry
             work[11 * _ST + i] = kz + rz
-            rx, ry, rz = rotate_nb(fw, fx, fy, fz, 1.0, 0.0, 0.0)
+            rx, ry, rz = _rotate(fw, fx, fy, fz, 1.0, 0.0, 0.0)
             c, s = heading_half_nb(rx, ry)
             work[_PC * _ST + i] = c
             work[_PS * _ST + i] = s
