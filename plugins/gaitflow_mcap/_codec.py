@@ -329,7 +329,16 @@ class ChannelCodec:
         """float32 storage: round to float32; a finite value beyond its range is an error."""
         if v.dtype.kind not in "fiub":
             v = self._cast(v)
-        m = float(max(v.max(), -v.min())) if v.size else 0.0
+        if not v.size:
+            return v.astype("<f4")
+        # the extremes of the float32 values (half the bytes to read): a value beyond the
+        # float32 range rounds to +-max or to +-inf there, NaN stays NaN, so when they are
+        # strictly inside the range no value is beyond it
+        with np.errstate(over="ignore"):
+            w = v.astype("<f4")
+        if -_F32_MAX < float(w.min()) and float(w.max()) < _F32_MAX:
+            return w
+        m = float(max(v.max(), -v.min()))
         if not m <= _F32_MAX:  # NaN or inf somewhere, or a huge value: look closer
             big = np.isfinite(v) & (np.abs(v) > _F32_MAX)
             if big.any():
@@ -337,7 +346,7 @@ class ChannelCodec:
                     f"stream {self.topic}: value {float(v[big][0])!r} does not fit float32 "
                     "storage", field=self.topic,
                     fix="record this run with the MCAP sink's precision: float64")
-        return v.astype("<f4")
+        return w
 
     def _cast(self, v: np.ndarray) -> np.ndarray:
         """Convert to the declared dtype when that is exact (a safe cast, or integers/flags
