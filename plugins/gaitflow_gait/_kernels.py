@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 from gaitflow.kin.quat import rotate_nb
 
 # sample buffer columns (the buffer is (capacity, NCOL): one row of NCOL values per sample)

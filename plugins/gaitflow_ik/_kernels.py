@@ -66,7 +66,7 @@ import math
 import numpy as np
 
 from gaitflow.kin.anatomy import JOINT_ANGLE_ARGS, _euler_args_nb, _rel_nb, joint_angle_args_nb
-from gaitflow.jit import intrinsic, kernel
+from gaitflow.kin.jit import intrinsic, kernel
 from gaitflow.kin.quat import _normalize4_nb
 from gaitflow.kin.quat import mul_nb, rotate_nb
 

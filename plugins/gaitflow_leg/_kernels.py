@@ -26,7 +26,7 @@ __all__ = ["calibrate_block", "rotate_path_block", "same_times", "stickleg_block
 import math
 
 
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 from gaitflow.kin.quat import mul_nb, rotate_nb
 
 
