@@ -37,6 +37,7 @@ import mmap
 import os
 import struct
 import sys
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -185,6 +186,9 @@ class McapFile:
                              fix="check the file's permissions") from None
         self.mm: mmap.mmap | None = None
         self.buf = memoryview(b"")
+        self._pf_thread: threading.Thread | None = None
+        self._pf_crc: dict[int, int] = {}
+        self._pf_used = 0
         try:
             self._load(need_channels)
         except BaseException:
@@ -192,6 +196,7 @@ class McapFile:
             raise
 
     def close(self) -> None:
+        self._stop_prefetch()
         try:
             self.buf.release()
             if self.mm is not None:
@@ -469,6 +474,68 @@ class McapFile:
         return cids
 
     # -- data ------------------------------------------------------------------------------
+    # -- checking ahead --------------------------------------------------------------------
+    def prefetch(self, segs: list[Seg], ahead: int = 3) -> None:
+        """Check ahead of the reader: a thread computes the CRC-32 of the uncompressed chunks
+        among ``segs`` (in the order :meth:`messages` will be called for them), at most
+        ``ahead`` of them before the one being read, for :meth:`chunk_records` to compare.
+        The CRC and the first touch of those pages of the mapping (page faults, the read from
+        memory) then run on the other core, the GIL released; the chunks checked ahead are
+        still in the shared cache when their messages are copied.  The check itself is the
+        same (a mismatch raises there, as before); a chunk the thread has not reached is
+        checked by the reader as before."""
+        if self._pf_thread is not None or self.mm is None or len(segs) < 2:
+            return
+        self._pf_stop = False
+        self._pf_ev = threading.Event()
+        self._pf_used = 0
+        self._pf_thread = threading.Thread(target=self._prefetch, args=(list(segs), ahead),
+                                           name="gaitflow-mcap-crc", daemon=True)
+        self._pf_thread.start()
+
+    def _prefetch(self, segs: list[Seg], ahead: int) -> None:
+        buf, ev = self.buf, self._pf_ev
+        try:
+            for i, seg in enumerate(segs):
+                while True:
+                    ev.clear()
+                    if self._pf_stop:
+                        return
+                    if i - self._pf_used < ahead:
+                        break
+                    ev.wait(0.05)
+                if seg.kind != "chunk" or seg.offset + seg.length > self.size:
+                    continue
+                op, ln = _HDR.unpack_from(buf, seg.offset)
+                if op != Opcode.CHUNK or 9 + ln != seg.length:
+                    continue
+                p = seg.offset + 9
+                crc = _CHUNK_HEAD.unpack_from(buf, p)[3]
+                p += _CHUNK_HEAD.size
+                clen = _U32.unpack_from(buf, p)[0]
+                if clen or not crc:
+                    continue  # compressed (its CRC is of the decompressed records), or none
+                p += 4
+                rlen = _U64.unpack_from(buf, p)[0]
+                p += 8
+                if p + rlen > seg.offset + seg.length:
+                    continue
+                data = buf[p:p + rlen]
+                try:
+                    self._pf_crc[seg.offset] = crc32(data)
+                finally:
+                    data.release()
+        except Exception:  # the reader checks what is left itself
+            return
+
+    def _stop_prefetch(self) -> None:
+        th = self._pf_thread
+        if th is not None:
+            self._pf_stop = True
+            self._pf_ev.set()
+            th.join()
+            self._pf_thread = None
+
     def _chunk_error(self, offset: int, what: str) -> ChunkError:
         what = "CRC mismatch" if what == "CRC-32 mismatch" else what
         return ChunkError(self.path, offset, what, getattr(self, "chunk_no", {}).get(offset))
@@ -499,8 +566,10 @@ class McapFile:
                 raise ValueError(f"unknown compression {compression!r}")
             if len(raw) != usize:
                 raise ValueError(f"it holds {len(raw)} bytes, its header says {usize}")
-            if crc and crc32(raw) != crc:
-                raise ValueError("CRC-32 mismatch")
+            if crc:
+                got = self._pf_crc.pop(offset, None) if compression == "" else None
+                if (crc32(raw) if got is None else got) != crc:
+                    raise ValueError("CRC-32 mismatch")
         except (ValueError, struct.error, UnicodeDecodeError, zstandard.ZstdError) as exc:
             raise self._chunk_error(offset, str(exc) or type(exc).__name__) from None
         except Exception as exc:  # lz4's RuntimeError and other codec errors
@@ -510,6 +579,9 @@ class McapFile:
     def messages(self, seg: Seg, wanted: Any) -> list[tuple[int, int, memoryview]]:
         """``(log_time, channel_id, payload)`` of the messages in ``seg`` whose channel id is
         in ``wanted``, in file order."""
+        if self._pf_thread is not None:  # one more segment read: the checker may go on
+            self._pf_used += 1
+            self._pf_ev.set()
         if seg.offset + seg.length > self.size:
             raise self._chunk_error(seg.offset, "the record runs past the end of the file")
         buf = self.buf

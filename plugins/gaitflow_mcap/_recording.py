@@ -708,6 +708,8 @@ class BlockReader:
         ci, counter = 0, 0
         span = max(self._t1 - self._t0, 1)
         cut: int | None = None
+        if len(segs) >= 8:
+            f.prefetch(segs)  # chunk CRCs checked ahead, on the other core
         try:
             while True:
                 while ci < len(segs) and (not heap or segs[ci].start <= heap[0][0]):
