@@ -478,10 +478,10 @@ class McapFile:
     def prefetch(self, segs: list[Seg], ahead: int = 3) -> None:
         """Check ahead of the reader: a thread computes the CRC-32 of the uncompressed chunks
         among ``segs`` (in the order :meth:`messages` will be called for them), at most
-        ``ahead`` of them before the one being read, for :meth:`chunk_records` to compare.
-        The CRC and the first touch of those pages of the mapping (page faults, the read from
-        memory) then run on the other core, the GIL released; the chunks checked ahead are
-        still in the shared cache when their messages are copied.  The check itself is the
+        ``ahead`` of them after the last one read, for :meth:`chunk_records` to compare.
+        The CRC (the read of the chunk from memory) then runs on the other core, the GIL
+        released; the chunks checked ahead are still in the shared cache when their messages
+        are copied.  The check itself is the
         same (a mismatch raises there, as before); a chunk the thread has not reached is
         checked by the reader as before."""
         if self._pf_thread is not None or self.mm is None or len(segs) < 2:
@@ -495,6 +495,7 @@ class McapFile:
 
     def _prefetch(self, segs: list[Seg], ahead: int) -> None:
         buf, ev = self.buf, self._pf_ev
+        release = hasattr(self.mm, "madvise") and hasattr(mmap, "MADV_DONTNEED")
         try:
             for i, seg in enumerate(segs):
                 while True:
@@ -525,6 +526,16 @@ class McapFile:
                     self._pf_crc[seg.offset] = crc32(data)
                 finally:
                     data.release()
+                # unmap the pages again (the data stays in the page cache, and in the CPU's
+                # shared cache for a while): the reader's mapping grows by no more than it
+                # did without this thread; touching them again costs a few page faults
+                a = -(-p // mmap.PAGESIZE) * mmap.PAGESIZE
+                b = (p + rlen) // mmap.PAGESIZE * mmap.PAGESIZE
+                if b > a and release:
+                    try:
+                        self.mm.madvise(mmap.MADV_DONTNEED, a, b - a)  # type: ignore[union-attr]
+                    except (OSError, ValueError):
+                        release = False
         except Exception:  # the reader checks what is left itself
             return
 
@@ -579,9 +590,6 @@ class McapFile:
     def messages(self, seg: Seg, wanted: Any) -> list[tuple[int, int, memoryview]]:
         """``(log_time, channel_id, payload)`` of the messages in ``seg`` whose channel id is
         in ``wanted``, in file order."""
-        if self._pf_thread is not None:  # one more segment read: the checker may go on
-            self._pf_used += 1
-            self._pf_ev.set()
         if seg.offset + seg.length > self.size:
             raise self._chunk_error(seg.offset, "the record runs past the end of the file")
         buf = self.buf
@@ -589,6 +597,9 @@ class McapFile:
         if seg.kind == "message":
             cid, _, lt, _ = _MSG.unpack_from(buf, seg.offset + 9)
             p = seg.offset + 9 + _MSG.size
+            if self._pf_thread is not None:
+                self._pf_used += 1
+                self._pf_ev.set()
             return [(lt, cid, buf[p:seg.offset + 9 + ln])] if cid in wanted else []
         if op != Opcode.CHUNK or 9 + ln != seg.length:
             raise self._chunk_error(seg.offset, f"expected a chunk record of {seg.length - 9} "
@@ -609,6 +620,9 @@ class McapFile:
             pos += ln
         if pos != n:
             raise self._chunk_error(seg.offset, "a record runs past the end of the chunk")
+        if self._pf_thread is not None:  # one more chunk read: the checker may go on
+            self._pf_used += 1
+            self._pf_ev.set()
         return out
 
     def decode(self, ch: Chan, payload: memoryview, seg: Seg
