@@ -597,6 +597,10 @@ class BlockReader:
     def __init__(self, path: str | os.PathLike[str], topics: list[str] | None = None, *,
                  allow_partial: bool | None = None) -> None:
         self.allow_partial = allow_partial_default() if allow_partial is None else allow_partial
+        self.views = False
+        """True: blocks are read-only views of the file's mapping (or of a decompressed
+        chunk), not copies; the caller copies them (the MCAP source: once, when it joins the
+        messages into its blocks, instead of twice)."""
         self._f = open_mcap(path)
         try:
             self._chans = self._f.select(topics)
@@ -740,7 +744,11 @@ class BlockReader:
                 expected[cid] = first + len(t)
                 self.progress = min(max((lt - self._t0) / span, 0.0), 1.0)
                 if len(t):
-                    yield ch.topic, Block(t.copy(), v.astype(ch.value_dtype))  # a copy
+                    if self.views:  # the caller copies them
+                        yield ch.topic, Block(t, v if v.dtype == ch.value_dtype
+                                              else v.astype(ch.value_dtype))
+                    else:
+                        yield ch.topic, Block(t.copy(), v.astype(ch.value_dtype))  # a copy
             if cut is None:
                 self._check_rows(expected)
             self.progress = 1.0

@@ -185,6 +185,7 @@ class McapSource(Source):
 
     def _recut(self, port_of: dict[str, str], n: int) -> Iterator[tuple[str, Block]]:
         self.reader_ = reader = BlockReader(self.path, list(port_of))
+        reader.views = True  # cut() copies every message once, into the blocks it yields
         types = {t: i.type for t, i in reader.infos.items()}
         pend: dict[str, list[Block]] = {t: [] for t in port_of}
         rows = {t: 0 for t in port_of}
@@ -197,7 +198,11 @@ class McapSource(Source):
                 return
             if rows[topic] < n and not final and types[topic].regular:
                 return
-            blk = concat(pend[topic], types[topic])
+            parts = pend[topic]
+            if len(parts) == 1:  # (concat would hand it back as it is: maybe a reader's view)
+                blk = Block(parts[0].t_ns.copy(), parts[0].values.copy())
+            else:
+                blk = concat(parts, types[topic])
             k = len(blk) if final or not types[topic].regular else len(blk) - len(blk) % n
             for i in range(0, k, n):
                 piece = blk.slice(i, min(i + n, k))
