@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 from gaitflow.kin.quat import rotate_nb
 
 __all__ = ["world_acceleration", "zupt_run", "LEVEL_OFF", "LEVEL_ON", "LEVEL_AUTO", "BEFORE", "STANCE", "SWING", "LOST",

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from gaitflow import Block, InputError, Param, Port, Stage, empty_block
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 from gaitflow.kin.conventions import GRAVITY
 from gaitflow.types import StreamInfo
 from gaitflow.kin.streams import IMU_RAW, ORIENTATION, POSITION, STANCE

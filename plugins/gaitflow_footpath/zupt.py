@@ -43,7 +43,7 @@ class Zupt(Stage):
     origin = the sensor's position at the start of the recording."""
 
     name = "gaitflow.zupt"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     kernels = (K.world_acceleration, K.zupt_run)
     version = "1"
     same_grid = True

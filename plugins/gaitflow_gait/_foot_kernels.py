@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 from gaitflow.kin.quat import rotate_nb
 
 # result vector of swing_events (float64)

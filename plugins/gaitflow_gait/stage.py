@@ -33,7 +33,7 @@ class GaitParams(Stage):
     """
 
     name = "gaitflow.gait_params"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     kernels = (K.gait_block,)
     version = "1"
     same_grid = True

@@ -110,7 +110,7 @@ class CCD(Stage):
     """
 
     name = "gaitflow.ccd"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     kernels = (K.ccd_stage_nb, K.spline_eval_array)
     version = "1"
     inputs = {"skeleton": Port(SKELETON, "stick leg from the segment orientations")}

@@ -1,6 +1,6 @@
 """gaitflow first-party plugin: jit (registered through the 'gaitflow' entry-point group).
 
-Compiles a run's numba kernels (declared with :func:`gaitflow.jit.kernel`) before its first
+Compiles a run's numba kernels (declared with :func:`gaitflow.kin.jit.kernel`) before its first
 block: only the kernels of the graph's stages, sources and sinks (their ``kernels``) and
 those other plugins name through ``gaitflow_run_kernels``, only the ones this machine has
 not cached yet, spread over worker processes, with a notice and a progress bar on stderr
@@ -20,7 +20,7 @@ from __future__ import annotations
 from typing import Any
 
 import gaitflow
-from gaitflow.jit import Backend, set_backend
+from gaitflow.kin.jit import Backend, set_backend
 
 from . import _hookspecs as gaitflow_hookspecs  # noqa: F401  (gaitflow_run_kernels)
 
@@ -60,7 +60,7 @@ def compile_kernels(kernels: Any, **options: Any) -> int:
 
 def run_kernels(components: list, hooks: Any) -> list:
     """The kernels a run of ``components`` calls: their own and those of ``gaitflow_run_kernels``."""
-    from gaitflow.jit import kernels_of, resolve
+    from gaitflow.kin.jit import kernels_of, resolve
 
     ks = kernels_of(components)
     seen = {k.key for k in ks}

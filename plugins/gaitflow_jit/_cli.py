@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from gaitflow.jit import all_kernels
+    from gaitflow.kin.jit import all_kernels
     from gaitflow.registry import get_registry
 
     from . import run_kernels

@@ -10,7 +10,7 @@ the notice and the progress bar, and where the cache lives.
 * The cache is numba's: beside the sources (``__pycache__``), or under ``NUMBA_CACHE_DIR``
   when that is set; when a module's folder is not writable (a system-wide install) its
   kernels are cached under ``$XDG_CACHE_HOME/gaitflow/numba`` (``~/.cache/gaitflow/numba``)
-  (:class:`JitBackend`, installed by the plugin with :func:`gaitflow.jit.set_backend`).
+  (:class:`JitBackend`, installed by the plugin with :func:`gaitflow.kin.jit.set_backend`).
 * A compilation numba starts outside this step (a kernel called with undeclared types, a
   plain ``numba.njit`` of a gaitflow module) is announced once per process.
 """
@@ -28,7 +28,7 @@ import threading
 import time
 from typing import Any, Callable, Iterable
 
-from gaitflow.jit import _ALL, Backend, Kernel, resolve
+from gaitflow.kin.jit import _ALL, Backend, Kernel, resolve
 
 _LOCK = threading.RLock()  # held while compile_kernels runs (its compilations are announced)
 _NOTICE_SHOWN = False
@@ -98,7 +98,7 @@ def cache_dir_for(func: Callable[..., Any]) -> str:
 
 
 class JitBackend(Backend):
-    """gaitflow.jit's backend while this plugin is loaded: a kernel's first call compiles
+    """gaitflow.kin.jit's backend while this plugin is loaded: a kernel's first call compiles
     with the notice (when it takes a while), caches fall back to the user's cache folder,
     and other compilations of gaitflow code are announced."""
 

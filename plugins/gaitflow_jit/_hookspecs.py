@@ -9,7 +9,7 @@ import gaitflow
 
 @gaitflow.hookspec
 def gaitflow_run_kernels(components: list) -> Any:
-    """Kernels (:mod:`gaitflow.jit`) a run of these stages, sources and sinks will call
+    """Kernels (:mod:`gaitflow.kin.jit`) a run of these stages, sources and sinks will call
     besides their own ``kernels``, e.g. an encoder a sink loads through a hook; compiled
     with them before the run.  Implement it with ``@gaitflow.hookimpl(optionalhook=True)``
     so that the plugin also loads when gaitflow_jit is disabled."""

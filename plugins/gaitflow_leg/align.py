@@ -56,7 +56,7 @@ import numpy as np
 from gaitflow import Block, Param, Port, Stage
 from gaitflow.kin import quat
 from gaitflow.errors import RunError
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 from gaitflow.types import StreamInfo
 from gaitflow.kin.streams import ORIENTATION, POSITION, SEGMENT_ORIENTATION
 
@@ -407,7 +407,7 @@ class Align(Stage):
     """
 
     name = "gaitflow.align"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     # the quaternion kernels behind quat.mul/conj/rotate/to_matrix/to_rotvec (not all of
     # gaitflow.kin.quat: ~2.5 s more CPU in a first run)
     kernels = (K.calibrate_block, K.rotate_path_block, _scan_still, quat.mul_array,

@@ -85,7 +85,7 @@ class StickLeg(Stage):
     from the segment orientations and the foot sensor path, plus the joint angles."""
 
     name = "gaitflow.stickleg"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     kernels = (K.stickleg_block, K.same_times, quat.rotate_array)  # quat.rotate's kernel
     version = "1"
     latency = "none"

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 from gaitflow.kin.plausibility import ACC_IMPOSSIBLE, GYR_IMPOSSIBLE
 
 __all__ = ["madgwick_block", "ekf_block"]

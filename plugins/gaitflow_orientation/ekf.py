@@ -37,7 +37,7 @@ class EKF(OrientationStage):
     """
 
     name = "gaitflow.ekf"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     kernels = (first_bad_row, ekf_block)
     version = "1"
     outputs = {"orientation": Port(ORIENTATION, "sensor -> world quaternion, world Z up"),

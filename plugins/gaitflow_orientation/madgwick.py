@@ -31,7 +31,7 @@ class Madgwick(OrientationStage):
     """
 
     name = "gaitflow.madgwick"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     kernels = (first_bad_row, madgwick_block)
     version = "1"
     params = {

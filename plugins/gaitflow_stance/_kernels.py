@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gaitflow.jit import kernel
+from gaitflow.kin.jit import kernel
 
 __all__ = ["decide_threshold", "decide_shoe", "decide_shoe_adaptive", "decide_ared", "label_runs", "new_machine",
            "finish_machine", "M_MODE", "M_PEND", "M_GAP", "M_CSTART", "M_LAST", "M_CSTART_T",

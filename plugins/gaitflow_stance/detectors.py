@@ -166,7 +166,7 @@ class StanceThreshold(StanceDetector):
     the window maximum so that every sample of the window must pass)."""
 
     name = "gaitflow.stance_threshold"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     kernels = (K.finish_machine, K.label_runs, K.decide_threshold)
     version = "1"
     params = {
@@ -195,7 +195,7 @@ class Shoe(StanceDetector):
     centred window; still if ``T < threshold``."""
 
     name = "gaitflow.shoe"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     kernels = (K.finish_machine, K.label_runs, K.decide_shoe, K.decide_shoe_adaptive)
     version = "2"
     params = {
@@ -262,7 +262,7 @@ class Ared(StanceDetector):
     |gyr|^2 below ``threshold`` [rad^2/s^2] (Skog's statistic with sigma_g = 1 rad/s)."""
 
     name = "gaitflow.ared"
-    # compiled kernels, compiled before a run that has none cached yet (gaitflow.jit)
+    # compiled kernels, compiled before a run that has none cached yet (gaitflow.kin.jit)
     kernels = (K.finish_machine, K.label_runs, K.decide_ared)
     version = "1"
     params = {

@@ -79,7 +79,7 @@ import numpy as np
 
 from gaitflow.block import Block
 from gaitflow.errors import GaitflowError
-from gaitflow.jit import intrinsic, kernel
+from gaitflow.kin.jit import intrinsic, kernel
 from gaitflow.types import StreamInfo
 from gaitflow.kin.streams import STRIDE_FIELDS
 from gaitflow_mcap._codec import _BYTE
@@ -1142,7 +1142,7 @@ def _unaligned_load(buf: Any) -> Any:
 _LOOPS = {"fill": _fill_loop, "tf": _tf_loop, "select": _select_loop, "store": _store_loop,
           "stance": _stance_loop, "path": _path_loop}
 KERNELS = (*_LOOPS.values(), _scan_loop)
-"""The compiled loops of the encoder (gaitflow.jit kernels, compiled before a run that writes
+"""The compiled loops of the encoder (gaitflow.kin.jit kernels, compiled before a run that writes
 Foxglove channels: :func:`gaitflow_viz.gaitflow_run_kernels`)."""
 
 
