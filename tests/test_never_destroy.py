@@ -233,6 +233,9 @@ def test_a_full_disk_during_run_keeps_the_previous_output(work):
                  fsize=64 * 1024)
     err = clean_error(r, r.returncode if r.returncode in (1, 2) else 2)
     assert "prev.mcap" in err and "too large" in err.lower(), err
+    # the file system's refusal, said as such: not a plugin bug, what is kept, what to do
+    assert "cannot write the output" in err and "bug" not in err, err
+    assert "previous file is unchanged" in err and "prev.mcap.partial" in err, err
     assert prev.read_bytes() == b"yesterday's run\n"
     Path(str(prev) + ".partial").unlink(missing_ok=True)  # kept by design (what was written)
 

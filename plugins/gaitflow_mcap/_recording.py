@@ -326,9 +326,7 @@ class RecordingWriter:
         except OSError as exc:
             self.mcap.stop_sync()
             self._fh.close()
-            raise InputError(f"cannot finish {self.partial_path.name}: {exc.strerror or exc}",
-                             file=str(self.path), fix="check the free disk space and the "
-                                                      "folder's permissions") from None
+            raise partial_write_error(self.path, exc) from None
         finally:
             self.mcap.stop_sync()  # (stopped by finish(); not when something failed before)
             if not self._fh.closed:
@@ -349,6 +347,17 @@ class RecordingWriter:
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         self.close(ok=exc_type is None)
+
+
+def partial_write_error(path: str | os.PathLike[str], exc: OSError) -> InputError:
+    """The error of a recording whose writing failed (disk full, a file-size limit): the file
+    system's reason and its fix, that a previous file at ``path`` is unchanged, and that what
+    was written is kept in ``<path>.partial``."""
+    from gaitflow.recording import write_error
+
+    first = write_error(path, exc).problems[0]
+    return InputError(f"{first.message}; what was written is kept in "
+                      f"{os.path.basename(path)}.partial", file=str(path), fix=first.fix)
 
 
 _RELEASE_MIN_BYTES = 16 << 20

@@ -8,7 +8,7 @@ from typing import Any
 
 from gaitflow import Block, InputError, Param, RunContext, RunError, Sink
 from gaitflow_mcap._codec import PRECISIONS
-from gaitflow_mcap._recording import COMPRESSIONS, RecordingWriter
+from gaitflow_mcap._recording import COMPRESSIONS, RecordingWriter, partial_write_error
 from gaitflow.types import StreamInfo
 
 
@@ -104,14 +104,22 @@ class McapSink(Sink):
             return fn()
         except (InputError, RunError):
             raise
+        except OSError as exc:  # the file's write failed (disk full, size limit), not the plugin
+            raise self._write_error(exc) from None
         except Exception as exc:
             raise RunError(f"the Foxglove channels of {self.path} failed ({what}): "
                            f"{type(exc).__name__}: {exc}", file=self.path,
                            fix="record without them: set viz: false on the MCAP sink "
                                "(e.g. --set out.viz=false)") from exc
 
+    def _write_error(self, exc: OSError) -> InputError:
+        return partial_write_error(self.path, exc)
+
     def write(self, topic: str, block: Block) -> None:
-        self.writer_.write(topic, block)  # type: ignore[union-attr]
+        try:
+            self.writer_.write(topic, block)  # type: ignore[union-attr]
+        except OSError as exc:
+            raise self._write_error(exc) from None
         if self.viz_ is not None:
             self._guard(lambda: self.viz_.write(topic, block), f"write {topic}")
         if self.flush_every_ and time.monotonic() - self.flushed_at_ >= self.flush_every_:
