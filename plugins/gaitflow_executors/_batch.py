@@ -669,9 +669,12 @@ def _sides(results: list[dict[str, Any]]) -> list[str]:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8", newline="")
-    os.replace(tmp, path)
+    """``text`` into ``path`` through gaitflow's atomic output (temporary file, fsync, rename;
+    a full disk is a clear error and the previous summary stays)."""
+    from gaitflow.recording import atomic_output
+
+    with atomic_output(path, what="batch summary", newline="") as fh:
+        fh.write(text)
 
 
 def write_summaries(report: BatchReport) -> None:

@@ -355,9 +355,10 @@ def partial_write_error(path: str | os.PathLike[str], exc: OSError) -> InputErro
     was written is kept in ``<path>.partial``."""
     from gaitflow.recording import write_error
 
-    first = write_error(path, exc).problems[0]
-    return InputError(f"{first.message}; what was written is kept in "
-                      f"{os.path.basename(path)}.partial", file=str(path), fix=first.fix)
+    fix = write_error(path, exc).problems[0].fix
+    kept = "the previous file is unchanged; " if os.path.exists(path) else ""
+    return InputError(f"cannot write the output: {exc.strerror or exc} ({kept}what was written "
+                      f"is kept in {os.path.basename(path)}.partial)", file=str(path), fix=fix)
 
 
 _RELEASE_MIN_BYTES = 16 << 20
