@@ -240,6 +240,29 @@ def test_a_full_disk_during_run_keeps_the_previous_output(work):
     Path(str(prev) + ".partial").unlink(missing_ok=True)  # kept by design (what was written)
 
 
+@pytest.mark.parametrize("fsize", [64 * 1024, 200])
+def test_a_full_disk_in_a_batch_is_said_and_keeps_the_previous_summary(work, fsize):
+    """A batch whose output (64 kB limit) or also whose summary (200 bytes) cannot be written
+    (a file-size limit: EFBIG, as a full disk gives ENOSPC): each failure named with its file
+    and fix, no traceback, no "bug"; a summary that cannot be written leaves the previous one
+    unchanged."""
+    out = work / f"batch_out_{fsize}"
+    out.mkdir(exist_ok=True)
+    (out / "batch_summary.csv").write_text("the previous summary\n")
+    r = gaitflow("batch", PIPE, "walk.mcap", "--out", out.name, "--no-resume", "-q",
+                 cwd=work, fsize=fsize)
+    assert r.returncode in (1, 2) and "Traceback" not in r.stderr, r.stderr
+    assert "bug" not in r.stderr and "unexpected" not in r.stderr, r.stderr
+    assert "cannot write the output" in r.stderr and ".mcap.partial" in r.stderr, r.stderr
+    if fsize < 1024:
+        err = clean_error(r, r.returncode)
+        assert "batch_summary" in err and "previous file is unchanged" in err, err
+        assert (out / "batch_summary.csv").read_text() == "the previous summary\n"
+    else:
+        summary = (out / "batch_summary.csv").read_text()
+        assert "failed" in summary.lower() and "File too large" in summary, summary
+
+
 # --------------------------------------------------------------- SIGKILL at many moments of run
 @pytest.fixture(scope="module")
 def long_walk(work) -> Path:
