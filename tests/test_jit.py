@@ -306,3 +306,38 @@ def test_the_old_import_path_is_the_same_module():
     from gaitflow.jit import kernel
 
     assert old is new and kernel is new.kernel and old.Kernel is new.Kernel
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_an_unwritable_cache_compiles_in_memory_with_a_warning(tmp_path, workers):
+    """numba's cache cannot be written (a full disk gives ENOSPC; here a file-size limit
+    gives EFBIG as soon as a cache file grows past 512 bytes): the kernels still compile,
+    in memory, give the right results, and one line says why the next run compiles again
+    and how to fix it; no traceback."""
+    import resource
+
+    d = _setup(tmp_path)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"), GAITFLOW_JIT_WORKERS=workers,
+               PYTHONDONTWRITEBYTECODE="1", PYTHONPATH=os.pathsep.join([str(d), str(ROOT)]))
+    code = textwrap.dedent('''
+        import numpy as np
+        import jit_kern_a, jit_kern_b
+        from gaitflow_jit import compile_kernels
+        compile_kernels([jit_kern_a.twice, jit_kern_a.total, jit_kern_b.count_odd])
+        out = np.empty(3)
+        jit_kern_a.twice(np.array([1.0, 2.0, 3.0]), out)
+        assert out.tolist() == [2.0, 4.0, 6.0]
+        assert jit_kern_a.total(np.array([1.0, 2.0])) == 3.0
+        assert jit_kern_b.count_odd(np.arange(5)) == 2
+        print("ok")
+    ''')
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (512, 512))
+
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=600, preexec_fn=limit)
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
+    assert "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.count("warning [kernel-cache]: cannot write the kernel cache") == 1, r.stderr
+    assert "NUMBA_CACHE_DIR" in r.stderr

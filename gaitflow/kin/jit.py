@@ -44,7 +44,9 @@ from __future__ import annotations
 __all__ = ["Kernel", "kernel", "intrinsic", "kernels_of", "all_kernels", "kernels_in",
            "Backend", "set_backend"]
 
+import errno
 import importlib
+import os
 import sys
 import threading
 from typing import Any, Callable, Iterable, Sequence
@@ -138,8 +140,8 @@ class Kernel:
 
             _light_cache_loads()
             where = _BACKEND.cache_dir(self.py_func)
-            if where is None:
-                self._dispatcher = numba.njit(cache=True, **self.options)(self.py_func)
+            if where is None or _NO_CACHE:
+                self._dispatcher = numba.njit(cache=not _NO_CACHE, **self.options)(self.py_func)
                 return
             saved = config.CACHE_DIR
             try:
@@ -165,7 +167,12 @@ class Kernel:
         if not self._ready:
             _BACKEND.compile([self], self.__qualname__)
             self._compile_declared()
-        return self._dispatcher(*args, **kwargs)
+        try:
+            return self._dispatcher(*args, **kwargs)
+        except Exception as exc:  # a compilation for new types whose cache file failed
+            if not _without_cache_after(exc, self):
+                raise
+            return self._dispatcher(*args, **kwargs)
 
     def arg_types(self) -> list[tuple]:
         """The declared signatures as tuples of numba types."""
@@ -183,10 +190,62 @@ class Kernel:
                 if not d._can_compile:
                     d.enable_compile()
                 for args in self.arg_types():
-                    d.compile(args)
+                    try:
+                        d.compile(args)
+                    except Exception as exc:  # the cache file could not be written
+                        if not _without_cache_after(exc, self):
+                            raise
+                        d.compile(args)  # compiled again, kept in memory only
                 if self.strict and self.signatures:
                     d.disable_compile()
             self._ready = True
+
+
+_NO_CACHE = False
+_UNWRITABLE = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EFBIG}
+
+
+def _cache_write_error(exc: BaseException | None) -> OSError | None:
+    """The OSError of an unwritable cache (disk full, read-only, no permission) that ``exc``
+    is or was caused by (numba may wrap a callee's failure in a typing error)."""
+    seen = 0
+    while exc is not None and seen < 20:
+        if isinstance(exc, OSError) and exc.errno in _UNWRITABLE:
+            return exc
+        exc, seen = exc.__cause__ or exc.__context__, seen + 1
+    return None
+
+
+def _without_cache_after(exc: BaseException, kernel: "Kernel") -> bool:
+    """After a failed write of numba's cache: turn the cache off for every kernel of this
+    process (compiled code stays in memory), say so once on stderr, and return True; False
+    when ``exc`` is not such a failure."""
+    global _NO_CACHE
+    err = _cache_write_error(exc)
+    if err is None:
+        return False
+    with _LOCK:
+        if not _NO_CACHE:
+            _NO_CACHE = True
+            from numba.core.caching import NullCache
+
+            for k in list(_ALL.values()):
+                d = k._dispatcher
+                if d is not None and hasattr(d, "_cache"):
+                    d._cache = NullCache()
+            from numba.core import config
+
+            where = (err.filename or os.environ.get("NUMBA_CACHE_DIR") or config.CACHE_DIR
+                     or "the __pycache__ folders beside the kernels' sources")
+            try:
+                sys.stderr.write(
+                    f"gaitflow: warning [kernel-cache]: cannot write the kernel cache ({where}: "
+                    f"{err.strerror or err}); the kernels are compiled for this process only "
+                    "and compile again next time (fix: free disk space there, or set "
+                    "NUMBA_CACHE_DIR to a writable folder with space)\n")
+            except (OSError, ValueError):
+                pass
+    return True
 
 
 def kernel(*signatures: str, cost: float | None = None, strict: bool = False,
