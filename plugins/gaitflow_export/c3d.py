@@ -22,8 +22,10 @@ from __future__ import annotations
 
 __all__ = ["write_c3d", "read_c3d", "C3DContent", "MARKERS", "ANGLE_CHANNELS"]
 
+import errno
 import math
 import os
+import shutil
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -154,6 +156,23 @@ def write_c3d(path: str | os.PathLike[str], skeletons: dict[str, tuple[str, Any,
             c.add_event([minutes, ts - 60.0 * minutes], context=ctx, label=label,
                         description="gaitflow " + label.lower())
     c.write(str(path))
+    _check_written(path, len(labels), len(a_labels), n)
+
+
+def _check_written(path: str | os.PathLike[str], n_points: int, n_analogs: int,
+                   n_frames: int) -> None:
+    """ezc3d's writer reports no write error (a full disk leaves a short file and it returns;
+    reading such a file back with ezc3d can crash the process): raise an ``OSError`` (the
+    export's atomic file turns it into the export's error, the previous file kept) when the
+    file is shorter than its data alone: the 512-byte header plus, per frame, 4 float32 per
+    point (x, y, z, residual) and one float32 per analog channel (one sample per frame)."""
+    need = 512 + n_frames * (16 * n_points + 4 * n_analogs)
+    size = os.path.getsize(path)
+    if size < need:
+        free = shutil.disk_usage(os.path.dirname(os.path.abspath(path)) or ".").free
+        raise OSError(errno.ENOSPC if free < (1 << 20) else errno.EIO,
+                      f"the C3D writer (ezc3d) left an incomplete file ({size} of at least "
+                      f"{need} bytes; {free} bytes free on that disk)")
 
 
 def read_c3d(path: str | os.PathLike[str]) -> C3DContent:

@@ -268,12 +268,16 @@ def test_a_failed_export_keeps_the_previous_file(capsys, tmp_path, walk, monkeyp
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE semantics")
-@pytest.mark.parametrize("fmt", ["mot", "parquet"])
+@pytest.mark.parametrize("fmt", ["mot", "parquet", "c3d"])
 def test_disk_full_keeps_the_previous_file(tmp_path, walk, fmt):
     """A file-size limit (what a full disk looks like to the writer: EFBIG) in a child
-    process: one error naming the file, the previous file intact, no temporary left."""
+    process: one error naming the file, the previous file intact, no temporary left.  ezc3d's
+    C3D writer reports no write error at all: the export checks the length of what it
+    wrote."""
     if fmt == "parquet":
         pytest.importorskip("pyarrow")
+    if fmt == "c3d":
+        pytest.importorskip("ezc3d")
     out, _ = walk
     target = tmp_path / f"walk.{fmt}"
     target.write_bytes(b"previous")
@@ -282,8 +286,8 @@ def test_disk_full_keeps_the_previous_file(tmp_path, walk, fmt):
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, 64 * 1024))
         from gaitflow.cli import main
-        sys.exit(main(["export", {str(out)!r}, "--format", {fmt!r}, "-t",
-                       "/ik_left/joint_angles" if {fmt!r} == "parquet" else "/ik_left/joint_angles",
+        sys.exit(main(["export", {str(out)!r}, "--format", {fmt!r},
+                       *([] if {fmt!r} == "c3d" else ["-t", "/ik_left/joint_angles"]),
                        "-o", {str(target)!r}]))
     """)
     env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get(
