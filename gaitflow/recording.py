@@ -296,6 +296,9 @@ def check_output_path(path: PathLike, inputs: Iterable[PathLike] = ()) -> Path:
     if not parent.is_dir():
         raise InputError(f"cannot write the output: {parent} is not a folder", file=str(p),
                          fix=fix_dir)
+    if _read_only(parent):
+        raise InputError(f"cannot write the output: {parent} is on a read-only file system",
+                         file=str(p), fix=f"give an output on a writable disk, or {fix_dir}")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"cannot write the output: no permission to create files in {parent}",
                          file=str(p), fix=f"change the folder's permissions or {fix_dir}")
@@ -303,6 +306,13 @@ def check_output_path(path: PathLike, inputs: Iterable[PathLike] = ()) -> Path:
         raise InputError(f"cannot write the output: {p} exists and is not a regular file",
                          file=str(p), fix="give the name of a regular file")
     return p
+
+
+def _read_only(folder: Path) -> bool:
+    try:
+        return bool(os.statvfs(folder).f_flag & getattr(os, "ST_RDONLY", 1))
+    except (OSError, AttributeError):  # no statvfs (Windows): the access test decides
+        return False
 
 
 def write_error(p: PathLike, exc: OSError, what: str = "output") -> InputError:

@@ -116,6 +116,19 @@ def test_compare_two_pipelines_against_truth(walk, tmp_path, capsys):
     assert "compare_orientation.png" in pngs and "compare_stride_length_error.png" in pngs
 
 
+def test_compare_refuses_an_output_folder_it_cannot_make_before_running(walk, tmp_path, capsys):
+    """--output under a regular file: one message naming the folder and the fix, before any
+    variant runs (nothing compared, no table printed)."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder\n")
+    rc = main(["compare", str(ROOT / "pipelines" / "madgwick_ccd.yaml"), "--sweep",
+               "orient_foot.beta=0.05,0.1", "-i", str(walk), "--output", str(blocker / "cmp")])
+    cap = capsys.readouterr()
+    assert rc == 2 and "cannot create the output folder" in cap.err and "--output" in cap.err
+    assert "compared" not in cap.out and "errors against" not in cap.out
+    assert blocker.read_text() == "not a folder\n"
+
+
 def test_compare_shares_upstream_stages_and_sweeps(walk, capsys):
     from gaitflow_gait.compare import compare, expand_variants
 

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from gaitflow.defaults import DEFAULT_BLOCK_SIZE
+from gaitflow.errors import GaitflowError
 from gaitflow.cli import add_plugins_option
 
 
@@ -56,6 +57,13 @@ def run(args: argparse.Namespace) -> int:
         variants = [None if v.strip() in ("base", "") else v.strip()
                     for v in args.variants.split(",")]
     specs = expand_variants(args.pipelines, variants, args.sweep, args.sets)
+    if args.output:  # before any run: a folder that cannot be made fails at once
+        try:
+            Path(args.output).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise GaitflowError(f"cannot create the output folder {args.output}: "
+                                f"{exc.strerror or exc}", file=str(args.output),
+                                fix="give --output a folder you can write") from None
     res = compare(specs, input=args.input, plugin_paths=args.plugins,
                   block_size=max(1, args.block_size))
     keys = sorted({k for m in res.metrics.values() for k in m})
@@ -79,7 +87,6 @@ def run(args: argparse.Namespace) -> int:
         from gaitflow_gait.compare import long_rows
 
         out = Path(args.output)
-        out.mkdir(parents=True, exist_ok=True)
         cols = ["variant", "stage", "param", "value", "metric", "unit", "score"]
         with atomic_output(out / "comparison.csv", newline="", what="comparison table") as f:
             w = csv.writer(f, lineterminator="\n")
