@@ -17,7 +17,7 @@ import argparse
 import importlib
 import pkgutil
 import sys
-from typing import Sequence
+from typing import Any, Sequence
 
 from ..errors import GaitflowError
 
@@ -148,9 +148,73 @@ def _report(exc: BaseException, debug: bool) -> None:
     print(f"gaitflow: error: {text}", file=sys.stderr)
 
 
+class _StdoutError(Exception):
+    """A write to the standard output failed (not a pipe whose reader left)."""
+
+    def __init__(self, error: OSError) -> None:
+        super().__init__(str(error))
+        self.error = error
+
+
+class _Stdout:
+    """The standard output, with its write errors told apart from everything else's."""
+
+    def __init__(self, inner: Any) -> None:
+        self._inner = inner
+
+    def write(self, text: str) -> int:
+        try:
+            return self._inner.write(text)
+        except BrokenPipeError:
+            raise
+        except OSError as exc:
+            raise _StdoutError(exc) from None
+
+    def flush(self) -> None:
+        try:
+            self._inner.flush()
+        except BrokenPipeError:
+            raise
+        except OSError as exc:
+            raise _StdoutError(exc) from None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     argv, debug = _debug_flag(argv)
+    if sys.stderr is None:  # the shell closed it (2>&-): messages go nowhere, not a crash
+        import os
+
+        sys.stderr = open(os.devnull, "w")  # noqa: SIM115 - for the process's life
+    saved = sys.stdout
+    if saved is not None and not isinstance(saved, _Stdout):
+        sys.stdout = _Stdout(saved)  # type: ignore[assignment]
+    try:
+        rc = _main(argv, debug)
+        if sys.stdout is not None:
+            try:
+                sys.stdout.flush()  # what is still buffered: its failure is the command's
+            except _StdoutError as exc:
+                rc = _stdout_failed(exc)
+            except (OSError, ValueError):  # a reader gone (| head): nothing to say
+                pass
+        return rc
+    finally:
+        sys.stdout = saved
+
+
+def _stdout_failed(exc: "_StdoutError") -> int:
+    sys.stdout = None  # type: ignore[assignment]  # what is left cannot be written either
+    print(f"gaitflow: error: cannot write to the standard output: "
+          f"{exc.error.strerror or exc.error}\n    fix: check where the output is "
+          "redirected (free disk space there)", file=sys.stderr)
+    return EXIT_RUN_FAILURE
+
+
+def _main(argv: list[str], debug: bool) -> int:
     try:
         if argv == ["--version"]:  # nothing else to import
             from .. import __version__
@@ -176,6 +240,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_RUN_FAILURE
     except BrokenPipeError:
         return EXIT_OK
+    except _StdoutError as exc:  # > /dev/full, a full disk under a redirect: not a bug
+        return _stdout_failed(exc)
     except Exception as exc:  # a bug (in a plugin, most likely): where it is, not a traceback
         _report(exc, debug)
         return EXIT_RUN_FAILURE
@@ -193,11 +259,12 @@ def console() -> None:
     import threading
 
     logging.shutdown()
-    try:
-        sys.stdout.flush()
-        sys.stderr.flush()
-    except (BrokenPipeError, ValueError):
-        pass
+    for stream in (sys.stdout, sys.stderr):  # None when the shell closed it (>&-)
+        try:
+            if stream is not None:
+                stream.flush()
+        except (OSError, ValueError):  # a reader gone (| head), a full or closed stream
+            pass
     busy = any(t is not threading.main_thread() and t.is_alive() and not t.daemon
                for t in threading.enumerate())
     mp = sys.modules.get("multiprocessing")
