@@ -321,8 +321,9 @@ def default_walk_path() -> Path:
     try:
         d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"cannot create the cache folder {d}: {exc}", file=str(d),
-                         fix="set GAITFLOW_CACHE to a writable folder") from exc
+        raise InputError(f"cannot create the cache folder {d} for the demo walk: "
+                         f"{exc.strerror or exc}", file=str(d),
+                         fix="set GAITFLOW_CACHE to a writable folder, or give -i INPUT") from None
     walk = simulate_walk(**DEMO_OPTIONS)
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".demo-walk-", suffix=".mcap")
     os.close(fd)
