@@ -102,6 +102,11 @@ class BatchExecutor:
     def stop(self) -> None:
         """Release what :meth:`start` acquired. Called once, also after errors."""
 
+    def abort(self) -> None:
+        """The batch is being interrupted (Ctrl-C, SIGTERM): stop the recordings running
+        now instead of waiting for them (their outputs stay ``.partial``).  Called before
+        :meth:`stop`; the default does nothing."""
+
     def describe(self) -> str:
         return f"{self.url} ({self.workers} worker{'s' if self.workers != 1 else ''})"
 
@@ -578,6 +583,9 @@ def run_batch(pipeline: str, inputs: Sequence[str], out_dir: str | os.PathLike[s
         try:
             _drive(pool, ex_plugin.max_in_flight, tasks, common, previous, fail_fast, results,
                    on_result, summaries)
+        except BaseException:  # interrupted: do not wait for the recordings still running
+            ex_plugin.abort()
+            raise
         finally:
             if _accepts_cancel(pool):
                 pool.shutdown(wait=True, cancel_futures=True)

@@ -66,6 +66,14 @@ def run(args: argparse.Namespace) -> int:
         elif not args.quiet:
             bar.line(f"[{done}/{total}] {format_result(r)}", done)
 
+    import signal
+    import threading
+
+    old_term = None
+    if threading.current_thread() is threading.main_thread():
+        # a scheduler's SIGTERM (a time limit, a cancelled job) stops the batch as Ctrl-C does:
+        # workers stopped, the summary written with what finished, exit 1
+        old_term = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         report = run_batch(args.pipeline, inputs, args.out, executor=args.executor,
                            sets=args.sets, variant=args.variant, plugin_paths=args.plugins,
@@ -74,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
                            on_result=progress)
     finally:
         bar.close()
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     counts = ", ".join(f"{report.count(s)} {s}" for s in ("ok", "skipped", "failed", "not run")
                        if report.count(s))
     if not args.quiet:

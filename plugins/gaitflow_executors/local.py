@@ -28,6 +28,29 @@ def _preload_modules() -> list[str]:
     return mods + mods_last
 
 
+def _init_worker(parent: int | None, warm: dict | None) -> None:
+    """A worker's start: it ends with the process that started it (Linux: that process's
+    death sends it SIGTERM, so a batch killed by a scheduler leaves no worker running on; a
+    fork server ends with the batch process), takes SIGTERM as an end (not the batch
+    process's handler, which a fork inherits), then warms up.  ``parent``: the batch
+    process's pid when the worker is its fork (None: started by a fork server)."""
+    import signal
+    import sys
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - no prctl
+            pass
+    if parent is not None and os.getppid() != parent:  # it ended before this worker started
+        os._exit(1)
+    warm_worker(warm)
+
+
 class LocalExecutor(BatchExecutor):
     """N worker processes on this machine (``local``: one per CPU; ``local:1``: in-process).
 
@@ -98,8 +121,17 @@ class LocalExecutor(BatchExecutor):
         # a warmed process; the whole load under spawn, or when an earlier batch of this
         # process started the fork server)
         self._pool = cf.ProcessPoolExecutor(max_workers=self.n, mp_context=ctx,
-                                            initializer=warm_worker, initargs=(self._warm,))
+                                            initializer=_init_worker,
+                                            initargs=(os.getpid() if ctx.get_start_method()
+                                                      == "fork" else None, self._warm))
         return self._pool
+
+    def abort(self) -> None:
+        for proc in list(getattr(self._pool, "_processes", {}).values()):
+            try:
+                proc.terminate()
+            except (OSError, AttributeError):  # pragma: no cover - gone already
+                pass
 
     def stop(self) -> None:
         if self._pool is not None:
