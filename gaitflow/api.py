@@ -456,10 +456,17 @@ def run(pipeline: PathLike | Mapping[str, Any], input: PathLike | None = None, *
     if out is None:
         scratch = scratch or _Scratch(holder)
         out = scratch.path / "run.mcap"
-    res = run_pipeline(path, input=str(input) if input is not None else None, output=str(out),
-                       sets=_set_items(set), variant=variant,
-                       plugin_paths=[str(p) for p in plugins],
-                       block_size=block_size or DEFAULT_BLOCK_SIZE, summary=summary)
+    try:
+        res = run_pipeline(path, input=str(input) if input is not None else None,
+                           output=str(out), sets=_set_items(set), variant=variant,
+                           plugin_paths=[str(p) for p in plugins],
+                           block_size=block_size or DEFAULT_BLOCK_SIZE, summary=summary)
+    except GaitflowError as exc:  # a dict's problems: not at a line of a scratch file
+        if isinstance(pipeline, Mapping):
+            for p in exc.problems:
+                if p.file == path:
+                    p.file, p.line, p.col = "the pipeline dict", None, None
+        raise
     result = Run(res, scratch)
     if scratch is not None:  # the folder now lives as long as the Run
         scratch._fin.detach()

@@ -116,3 +116,16 @@ def test_a_plugin_table_is_offered_by_name_and_an_unknown_one_lists_the_offered(
             rec.strdies
     finally:
         pm.unregister(plugin)
+
+
+def test_a_bad_pipeline_dict_names_the_dict_not_a_scratch_file():
+    """The problems of a pipeline given as a dict point at the dict, not at the temporary
+    YAML file the run writes it to (which the user never sees)."""
+    import gaitflow
+
+    with pytest.raises(gaitflow.GaitflowError) as err:
+        gaitflow.run({"gaitflow": 1, "sources": {"rec": {"uses": "gaitflow.mcap_sourc"}},
+                      "stages": {}})
+    text = str(err.value)
+    assert "the pipeline dict: unknown source 'gaitflow.mcap_sourc'" in text, text
+    assert "gaitflow-api-" not in text and ".yaml" not in text, text
