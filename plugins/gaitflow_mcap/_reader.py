@@ -494,8 +494,10 @@ class McapFile:
         self._pf_thread.start()
 
     def _prefetch(self, segs: list[Seg], ahead: int) -> None:
-        buf, ev = self.buf, self._pf_ev
-        release = hasattr(self.mm, "madvise") and hasattr(mmap, "MADV_DONTNEED")
+        # read with pread, not through the mapping: a file another program cuts short then
+        # gives a short read here instead of killing the process (SIGBUS) from this thread
+        fd, ev = self.fh.fileno(), self._pf_ev
+        head_len = 9 + _CHUNK_HEAD.size + 4
         try:
             for i, seg in enumerate(segs):
                 while True:
@@ -507,35 +509,28 @@ class McapFile:
                     ev.wait(0.05)
                 if seg.kind != "chunk" or seg.offset + seg.length > self.size:
                     continue
-                op, ln = _HDR.unpack_from(buf, seg.offset)
+                head = os.pread(fd, head_len, seg.offset)
+                if len(head) != head_len:
+                    return  # cut short under us: the reader says so when it gets there
+                op, ln = _HDR.unpack_from(head, 0)
                 if op != Opcode.CHUNK or 9 + ln != seg.length:
                     continue
-                p = seg.offset + 9
-                crc = _CHUNK_HEAD.unpack_from(buf, p)[3]
-                p += _CHUNK_HEAD.size
-                clen = _U32.unpack_from(buf, p)[0]
+                crc = _CHUNK_HEAD.unpack_from(head, 9)[3]
+                clen = _U32.unpack_from(head, 9 + _CHUNK_HEAD.size)[0]
                 if clen or not crc:
                     continue  # compressed (its CRC is of the decompressed records), or none
-                p += 4
-                rlen = _U64.unpack_from(buf, p)[0]
+                p = seg.offset + head_len
+                size = os.pread(fd, 8, p)
+                if len(size) != 8:
+                    return
+                rlen = _U64.unpack_from(size, 0)[0]
                 p += 8
                 if p + rlen > seg.offset + seg.length:
                     continue
-                data = buf[p:p + rlen]
-                try:
-                    self._pf_crc[seg.offset] = crc32(data)
-                finally:
-                    data.release()
-                # unmap the pages again (the data stays in the page cache, and in the CPU's
-                # shared cache for a while): the reader's mapping grows by no more than it
-                # did without this thread; touching them again costs a few page faults
-                a = -(-p // mmap.PAGESIZE) * mmap.PAGESIZE
-                b = (p + rlen) // mmap.PAGESIZE * mmap.PAGESIZE
-                if b > a and release:
-                    try:
-                        self.mm.madvise(mmap.MADV_DONTNEED, a, b - a)  # type: ignore[union-attr]
-                    except (OSError, ValueError):
-                        release = False
+                data = os.pread(fd, rlen, p)
+                if len(data) != rlen:
+                    return
+                self._pf_crc[seg.offset] = crc32(data)
         except Exception:  # the reader checks what is left itself
             return
 
@@ -546,6 +541,27 @@ class McapFile:
             self._pf_ev.set()
             th.join()
             self._pf_thread = None
+
+    def _size_now(self) -> int:
+        try:
+            return os.fstat(self.fh.fileno()).st_size
+        except (OSError, ValueError, AttributeError):
+            return self.size
+
+    def _still_holds(self, end: int) -> bool:
+        """Whether the file still reaches byte ``end``: a file another program cuts short
+        while it is mapped would kill the process (SIGBUS) at the first read past its new
+        end, so this is checked before each record is read and before views of records read
+        earlier are used again."""
+        return self._size_now() >= end
+
+    def ensure_holds(self, end: int) -> None:
+        """Raise an :class:`InputError` unless the file still reaches byte ``end``."""
+        if not self._still_holds(end):
+            raise InputError(f"{self.path} was cut short while it was being read (now "
+                             f"{self._size_now()} bytes, {self.size} when it was opened): "
+                             "another program is writing or replacing it", file=self.path,
+                             fix="let that program finish (or read a copy) and run again")
 
     def _chunk_error(self, offset: int, what: str) -> ChunkError:
         what = "CRC mismatch" if what == "CRC-32 mismatch" else what
@@ -592,6 +608,7 @@ class McapFile:
         in ``wanted``, in file order."""
         if seg.offset + seg.length > self.size:
             raise self._chunk_error(seg.offset, "the record runs past the end of the file")
+        self.ensure_holds(seg.offset + seg.length)
         buf = self.buf
         op, ln = _HDR.unpack_from(buf, seg.offset)
         if seg.kind == "message":

@@ -759,6 +759,10 @@ class BlockReader:
                                               else v.astype(ch.value_dtype))
                     else:
                         yield ch.topic, Block(t.copy(), v.astype(ch.value_dtype))  # a copy
+                    # back from the caller, maybe much later: the views of the records read
+                    # so far (in the heap, or the caller's) are only touched if the file
+                    # still holds them
+                    f.ensure_holds(seg.offset + seg.length)
             if cut is None:
                 self._check_rows(expected)
             self.progress = 1.0

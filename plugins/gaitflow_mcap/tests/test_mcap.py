@@ -989,3 +989,41 @@ def test_the_documented_third_party_reader_gets_the_exact_times(tmp_path):
     rows = slice(b.first_index, b.first_index + b.n_samples)
     assert np.array_equal(ns["t_ns"], blk.t_ns[rows])
     assert ns["values"].tobytes() == blk.values[rows].tobytes()
+
+
+@pytest.mark.parametrize("views", [False, True])
+def test_a_recording_cut_short_by_another_program_while_read_is_an_error_not_a_crash(
+        tmp_path, views):
+    """Another program truncates the recording while it is being read (mapped): the reader
+    (and the chunk checker ahead of it, which reads with pread) must not touch the pages past
+    the new end, which would kill the process with SIGBUS; it stops with one error naming
+    the file.  Run in a child process, so that a crash fails the test instead of the suite."""
+    path = tmp_path / "long.mcap"
+    rate, n = 256.0, 240_000  # about 17 MB: more than 8 chunks, so the checker runs ahead
+    rng = np.random.default_rng(1)
+    blk = block_from_rate(rng.standard_normal((n, 9)), rate)
+    write_recording(path, {"/imu/left/foot": (StreamInfo(IMU_RAW, rate, "foot", "left"), blk)},
+                    {})
+    code = textwrap.dedent(f"""
+        import os
+        from gaitflow_mcap._recording import BlockReader
+        from gaitflow.errors import InputError
+        reader = BlockReader({str(path)!r}, None)
+        reader.views = {views!r}
+        it = iter(reader)
+        next(it)
+        os.truncate({str(path)!r}, 1_000_000)
+        try:
+            for topic, b in it:
+                b.values.sum()
+        except InputError as exc:
+            print("ERROR", exc)
+        else:
+            print("NO ERROR")
+    """)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(Path(__file__).resolve().parents[3])] + sys.path))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, env=env)
+    assert r.returncode == 0, (r.returncode, r.stderr)  # -7: SIGBUS
+    assert r.stdout.startswith("ERROR") and "cut short while it was being read" in r.stdout
