@@ -32,6 +32,7 @@ __all__ = ["RecordingWriter", "write_recording", "Recording", "read_recording", 
            "ZSTD_LEVEL"]
 
 import datetime as _dt
+import errno
 import hashlib
 import heapq
 import json
@@ -44,7 +45,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from gaitflow.block import Block, empty_block
-from gaitflow.errors import GaitflowError, InputError
+from gaitflow.errors import GaitflowError, InputError, RunError
 from gaitflow.recording import Recording, check_output_path
 from gaitflow.types import StreamInfo
 from gaitflow_mcap._codec import (MESSAGE_ENCODING, PRECISIONS, SCHEMA_ENCODING, SCHEMA_NAME, ChannelCodec,
@@ -156,11 +157,18 @@ class RecordingWriter:
             "pipeline_sha256": hashlib.sha256(resolved_yaml.encode()).hexdigest()
             if resolved_yaml else "",
             "created_at": _now(), "status": "running"})
+        self._lock_fd = -1
         try:
-            # a new file: never write through an old partial (a hard link to another file)
+            # a new file: never write through an old partial (a hard link to another file),
+            # nor remove the one another process is writing now (it holds a lock on it)
             if self.partial_path.is_symlink() or self.partial_path.exists():
+                _refuse_if_being_written(self.partial_path, self.path)
                 self.partial_path.unlink()
-            fd = os.open(self.partial_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            try:
+                fd = os.open(self.partial_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:  # another process created it just now
+                raise _being_written(self.partial_path, self.path) from None
+            self._lock_fd = _lock(fd)
             self._fh = os.fdopen(fd, "wb")
         except OSError as exc:
             raise InputError(f"cannot write {self.partial_path.name}: {exc.strerror or exc}",
@@ -303,6 +311,12 @@ class RecordingWriter:
             return
         self._closed = True
         try:
+            self._finish(ok)
+        finally:
+            self._unlock()  # released on every path (a later run onto this output may start)
+
+    def _finish(self, ok: bool) -> None:
+        try:
             try:
                 self._flush_pending()
             except Exception:
@@ -332,7 +346,18 @@ class RecordingWriter:
             if not self._fh.closed:
                 self._fh.close()
         if ok:
-            _replace(self.partial_path, self.path)
+            try:
+                if self._lock_fd >= 0 and os.stat(self.partial_path).st_ino != os.fstat(
+                        self._lock_fd).st_ino:
+                    raise FileNotFoundError(errno.ENOENT, "replaced by another process",
+                                            str(self.partial_path))
+                _replace(self.partial_path, self.path)
+            except FileNotFoundError:
+                raise RunError(f"the temporary file {self.partial_path.name} was removed or "
+                               "replaced by another program while this run wrote it: the "
+                               "output was not written", file=str(self.path),
+                               fix="run again, and do not let two programs write the same "
+                                   "output") from None
             try:  # make the rename itself durable
                 dfd = os.open(self.path.parent if str(self.path.parent) else ".", os.O_RDONLY)
                 try:
@@ -342,11 +367,62 @@ class RecordingWriter:
             except OSError:
                 pass
 
+    def _unlock(self) -> None:
+        if self._lock_fd >= 0:
+            try:
+                os.close(self._lock_fd)
+            except OSError:  # pragma: no cover
+                pass
+            self._lock_fd = -1
+
     def __enter__(self) -> "RecordingWriter":
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         self.close(ok=exc_type is None)
+
+
+def _lock(fd: int) -> int:
+    """Hold an exclusive ``flock`` on the open file ``fd`` (a new partial): returns a
+    duplicate descriptor that keeps it (until closed, also after the file object is closed);
+    -1 where there is no ``flock``."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        return -1
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        return os.dup(fd)
+    except OSError:  # a file system without locks: write as before
+        return -1
+
+
+def _being_written(partial: Path, path: Path) -> InputError:
+    return InputError(f"{path} is being written by another process now (its {partial.name} "
+                      "is locked)", file=str(path),
+                      fix="wait for that run to finish, or give another output (-o)")
+
+
+def _refuse_if_being_written(partial: Path, path: Path) -> None:
+    """An existing ``<output>.partial`` left by a stopped run is replaced; one that a running
+    writer holds locked (:func:`_lock`) is refused, so two runs onto the same output do not
+    remove or rename each other's files."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - Windows
+        return
+    try:
+        fd = os.open(partial, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+    except OSError:  # a symlink or gone: replaced as before
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise _being_written(partial, path) from None
+    except OSError:  # no locks on this file system
+        pass
+    finally:
+        os.close(fd)
 
 
 def partial_write_error(path: str | os.PathLike[str], exc: OSError) -> InputError:

@@ -1027,3 +1027,30 @@ def test_a_recording_cut_short_by_another_program_while_read_is_an_error_not_a_c
                        timeout=120, env=env)
     assert r.returncode == 0, (r.returncode, r.stderr)  # -7: SIGBUS
     assert r.stdout.startswith("ERROR") and "cut short while it was being read" in r.stdout
+
+
+def test_two_writers_of_one_output_do_not_take_each_others_files(tmp_path):
+    """A second run onto an output that a running one is writing is refused at once (the
+    running writer holds a lock on its ``.partial``): it neither removes that file nor, at
+    its end, renames it half-written onto the output.  A ``.partial`` that nobody holds (a
+    killed run's) is replaced as before."""
+    from gaitflow_mcap._recording import RecordingWriter
+
+    out = tmp_path / "out.mcap"
+    info = StreamInfo(IMU_RAW, 100.0, "foot", "left")
+    blk = block_from_rate(np.zeros((50, 9)), 100.0)
+    first = RecordingWriter(out, recording={})
+    first.add_stream("/imu/left/foot", info)
+    first.write("/imu/left/foot", blk)
+    with pytest.raises(InputError, match="being written by another process"):
+        RecordingWriter(out, recording={})
+    first.close(True)
+    assert read_recording(out).streams["/imu/left/foot"][1].values.shape == (50, 9)
+    # a stale partial (its writer gone): the next writer replaces it
+    (tmp_path / "out.mcap.partial").write_bytes(b"left by a killed run")
+    again = RecordingWriter(out, recording={})
+    again.add_stream("/imu/left/foot", info)
+    again.write("/imu/left/foot", blk)
+    again.close(True)
+    assert not (tmp_path / "out.mcap.partial").exists()
+    assert read_recording(out).streams["/imu/left/foot"][1].values.shape == (50, 9)
