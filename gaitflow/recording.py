@@ -31,6 +31,7 @@ import contextlib
 import errno
 import os
 import secrets
+import shlex
 import stat
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -292,7 +293,7 @@ def check_output_path(path: PathLike, inputs: Iterable[PathLike] = ()) -> Path:
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.exists():
         raise InputError(f"cannot write the output: the folder {parent} does not exist",
-                         file=str(p), fix=f"create it first (mkdir -p {parent}) or {fix_dir}")
+                         file=str(p), fix=f"create it first (mkdir -p {shlex.quote(str(parent))}) or {fix_dir}")
     if not parent.is_dir():
         raise InputError(f"cannot write the output: {parent} is not a folder", file=str(p),
                          fix=fix_dir)
