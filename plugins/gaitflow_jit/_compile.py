@@ -121,9 +121,13 @@ def _workers() -> int:
         ncpu = os.cpu_count() or 1
     if env.strip():
         try:
-            return max(1, int(env))
+            # at most one compile process per CPU: more only add memory (each holds numba
+            # and LLVM, ~150 MB) and make the notice's estimate wrong
+            return max(1, min(int(env), ncpu))
         except ValueError:
-            pass
+            sys.stderr.write(f"gaitflow: warning: GAITFLOW_JIT_WORKERS={env!r} is not a "
+                             "whole number; using the default (one process per CPU, at "
+                             "most 4)\n")
     if "multiprocessing" in sys.modules and sys.modules["multiprocessing"].parent_process():
         return 1  # a batch worker: its siblings already use the other CPUs
     return max(1, min(ncpu, 4))
