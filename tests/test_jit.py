@@ -341,3 +341,19 @@ def test_an_unwritable_cache_compiles_in_memory_with_a_warning(tmp_path, workers
     assert "Traceback" not in r.stderr, r.stderr
     assert r.stderr.count("warning [kernel-cache]: cannot write the kernel cache") == 1, r.stderr
     assert "NUMBA_CACHE_DIR" in r.stderr
+
+
+def test_compile_workers_are_capped_at_the_cpus_and_a_bad_value_is_said(monkeypatch, capsys):
+    from gaitflow_jit._compile import _workers
+
+    try:
+        ncpu = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover
+        ncpu = os.cpu_count() or 1
+    monkeypatch.setenv("GAITFLOW_JIT_WORKERS", "100000")
+    assert _workers() == ncpu
+    monkeypatch.setenv("GAITFLOW_JIT_WORKERS", "0")
+    assert _workers() == 1
+    monkeypatch.setenv("GAITFLOW_JIT_WORKERS", "many")
+    assert 1 <= _workers() <= ncpu
+    assert "GAITFLOW_JIT_WORKERS='many' is not a whole number" in capsys.readouterr().err
