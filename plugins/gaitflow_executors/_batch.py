@@ -314,6 +314,28 @@ def plan_batch(pipeline: str, inputs: Sequence[str], out_dir: str | os.PathLike[
                                extra=dict(extras[i]) if extras else {},
                                expected_pipeline=expected))
     pl.input = pl.output = None
+    # a recording's output must never be an input of the batch (it would replace that
+    # recording, maybe while a worker reads it): refused before anything runs
+    real: dict[str, str] = {}
+    nodes: dict[tuple[int, int], str] = {}
+    for t in tasks:
+        real[os.path.realpath(t.input)] = t.input
+        try:
+            st = os.stat(t.input)
+            nodes[(st.st_dev, st.st_ino)] = t.input
+        except OSError:
+            pass
+    for t in tasks:
+        hit = real.get(os.path.realpath(t.output))
+        if hit is None and os.path.exists(t.output):
+            st = os.stat(t.output)
+            hit = nodes.get((st.st_dev, st.st_ino))
+        if hit is not None:
+            raise GaitflowError(
+                f"the output of {t.input} would be {t.output}, which is the input {hit} of "
+                "this batch: running it would replace that recording", file=t.output,
+                field="--out", fix="give --out a folder of its own (outputs are named "
+                                   "<input>.<pipeline>.mcap), or leave that file out")
     return tasks, pl
 
 

@@ -577,6 +577,25 @@ def test_manifest_rows_and_extra_columns(lab: Lab, tmp_path):
 # -- bad usage: exit 2 before anything runs -------------------------------------------------
 
 
+def test_an_output_that_is_another_input_is_refused_before_anything_runs(lab: Lab, tmp_path):
+    """With --out the input folder, walk.mcap's output walk.<pipeline>.mcap may be another
+    recording of the batch: refused, the recording untouched (it was replaced, while the
+    other worker read it)."""
+    from gaitflow.runner import default_output_path
+    from gaitflow.pipeline import load_pipeline as _load
+
+    d = tmp_path / "recs"
+    d.mkdir()
+    shutil.copy(lab.walks[0], d / "walk.mcap")
+    clash = d / Path(default_output_path(_load(str(lab.pipeline)), str(d / "walk.mcap"))).name
+    shutil.copy(lab.walks[1], clash)
+    before = clash.read_bytes()
+    with pytest.raises(GaitflowError, match="which is the input .* of this batch"):
+        run_batch(str(lab.pipeline), [str(d / "walk.mcap"), str(clash)], d, executor="local:1")
+    assert clash.read_bytes() == before
+    assert sorted(p.name for p in d.iterdir()) == sorted(["walk.mcap", clash.name])
+
+
 def test_usage_errors(lab: Lab, tmp_path, capsys):
     w = lab.walks[0]
     (tmp_path / "a").mkdir()
