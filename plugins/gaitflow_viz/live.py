@@ -69,7 +69,7 @@ class LiveServer:
             raise GaitflowError(f"cannot start the Foxglove WebSocket server on {host}:{port}: "
                                 f"{exc}", field="port",
                                 fix="choose a free port (--port, or port: 0 for any free "
-                                    "port) and a local address such as 127.0.0.1") from exc
+                                    "port) and a local address such as 127.0.0.1") from None
         self.host = host
         self._channels: dict[str, foxglove.Channel] = {}
 
