@@ -683,6 +683,13 @@ def _drive(pool: cf.Executor, window: int, tasks: list[BatchTask], common: dict[
         for fut, t in inflight.items():
             if fut.done() and not fut.cancelled() and fut.exception() is None:
                 results.setdefault(t.index, fut.result())
+            elif not stop and os.path.exists(t.output + ".partial"):  # it ran when stopped
+                results.setdefault(t.index, {
+                    "index": t.index, "input": t.input, "output": t.output,
+                    "status": "not run", "seconds": 0.0, "error": None, "summary": None,
+                    "input_sha256": None,
+                    "reason": "the batch was stopped while this recording ran; what it wrote "
+                              "is in its .partial"})
 
 
 # ------------------------------------------------------------------------------------------

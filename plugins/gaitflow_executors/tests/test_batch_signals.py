@@ -96,6 +96,12 @@ def test_sigterm_stops_the_batch_and_its_workers_and_writes_the_summary(recordin
     assert not _gone(workers), "workers still running after the batch ended"
     summary = (out / "batch_summary.csv").read_text()
     assert summary.count("\n") == len(recordings) + 1  # every recording has its row
+    import json
+
+    recs = json.loads((out / "batch_summary.json").read_text())["recordings"]
+    stopped = [r for r in recs if "stopped while this recording ran" in (r.get("reason") or "")]
+    assert stopped, recs  # the ones that were running are told apart from those not begun
+    assert all(Path(r["output"] + ".partial").exists() for r in stopped)
 
 
 def test_sigkill_of_the_batch_ends_its_workers(recordings, tmp_path):
