@@ -101,7 +101,7 @@ def stance_positions(intervals: np.ndarray, t_s: np.ndarray, pos: np.ndarray
     n = len(pos)
     cnt = np.maximum(hi - lo, 0)
     fin = np.isfinite(pos[:, :3])
-    if fin.all():  # (one pass; a test per row is 20x slower)
+    if fin.all():  # one pass over the whole array instead of a test per row
         ok = None
         full = cnt > 0
     else:

@@ -445,9 +445,9 @@ def _replace(src: Path, dst: Path) -> None:
     """``os.replace(src, dst)``, with the blocks of the file ``dst`` held before released
     beside the caller instead of inside the rename.
 
-    Renaming over a file frees its blocks in the system call, and on a file system mounted
-    with ``discard`` (online TRIM) that takes ~0.4 ms per MB: 0.13 s for the 300 MB output of
-    an hour's run, every time a run is repeated onto the same output.  The old file is opened
+    Renaming over a file frees its blocks in the system call, which on a file system mounted
+    with ``discard`` (online TRIM) takes time in proportion to the file's size, every time a
+    run is repeated onto the same output (``docs/benchmarks.md``).  The old file is opened
     first, so the rename only drops its name; a ``cat`` child holding the same open file then
     releases it when it exits, on another core, after this process has closed its copy.  What
     a reader sees is unchanged (the name points to the new, fsynced file the moment the rename

@@ -190,9 +190,10 @@ class _IOThread:
         """Every ``sync_s`` while the file grows by ``sync_bytes``: ``fdatasync`` (off the
         caller's thread, the GIL released).  The disk writes are started and waited for
         chunk by chunk (:meth:`_writeback`); what a final ``fsync`` would still wait for is
-        the file system's journal (the file's size and new blocks): 0.2-0.3 s after writing
-        300 MB on ext4, 0.01 s once this has committed it as the file grew.  An error is the
-        writer's (raised by :meth:`check`): an fsync reports a write error only once."""
+        the file system's journal (the file's size and new blocks), which this commits as
+        the file grows, so the final one returns almost at once (``docs/benchmarks.md``).
+        An error is the writer's (raised by :meth:`check`): an fsync reports a write error
+        only once."""
         done = 0
         while not self.stop.wait(self.sync_s):
             pos = self.pos
