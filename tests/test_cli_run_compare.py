@@ -171,7 +171,10 @@ def test_bad_inputs_give_messages_not_tracebacks(tmp_path, capsys):
     rc = main(["run", str(ROOT / "pipelines" / "madgwick_ccd.yaml"), "--set",
                "orient_foot.beta=-1"])
     err = capsys.readouterr().err
-    assert rc == 2 and "out of range" in err and "madgwick_ccd.yaml" in err
+    # the bad value is the command line's: the message points at the --set, not at the
+    # file's line of the parameter it overrides
+    assert rc == 2 and "out of range" in err and "--set orient_foot.beta=-1:" in err, err
+    assert "madgwick_ccd.yaml:" not in err, err
     rc = main(["run", str(ROOT / "pipelines" / "nope.yaml")])
     assert rc == 2 and "pipeline file not found" in capsys.readouterr().err
     w = simulate_walk(n_strides=2, seed=1)

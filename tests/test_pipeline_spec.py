@@ -170,3 +170,21 @@ def test_a_set_on_a_copy_name_waits_for_the_expansion_and_is_an_error_when_none_
     with pytest.raises(PipelineError, match="(?s)no stage, source or sink named "
                                             "'smooth_left'.*fix"):
         validate(pl, reg)
+
+
+def test_a_problem_with_a_set_value_points_at_the_set_not_the_file():
+    """``--set`` overrides a parameter of the file: a bad value or name given there is
+    reported at the ``--set`` (the file's line holds a good value), also on the copies a
+    ``side: all`` expansion makes."""
+    root = Path(__file__).resolve().parents[1]
+    reg = get_registry()
+    for path, item in ((root / "pipelines" / "madgwick_ccd.yaml", "orient_foot.beta=-1"),
+                       (root / "pipelines" / "madgwick_ccd.yaml", "orient_foot.bta=1"),
+                       (root / "pipelines" / "foot_path.yaml", "orient_left.beta=abc")):
+        problems = validate(load_pipeline(path, sets=[item], input="x.mcap"), reg)
+        mine = [p for p in problems if p.file == f"--set {item}"]
+        assert mine and all(p.line is None for p in mine), problems
+        assert not [p for p in problems if p.file == str(path)], problems
+    good = validate(load_pipeline(root / "pipelines" / "madgwick_ccd.yaml",
+                                  sets=["orient_foot.beta=0.05"], input="x.mcap"), reg)
+    assert good == []

@@ -154,6 +154,8 @@ def _set_in(doc: Any, item: str, parts: list[str], value: Any) -> None:
     for k in rest[:-1]:
         target = target.setdefault(k, MDict())
     target[rest[-1]] = value
+    if isinstance(target, MDict):  # a problem with it is the --set's, not the file's line
+        target.__dict__.setdefault("origins", {})[rest[-1]] = item
 
 
 def _expand(doc: Any, pending: list, reg: Registry) -> list[str]:
@@ -250,6 +252,8 @@ def _interpolate(obj: Any, pl: Pipeline, problems: list[Problem], where: Any = N
         out.marks = getattr(obj, "marks", {})
         out.vmarks = getattr(obj, "vmarks", {})
         out.start = getattr(obj, "start", (1, 1))
+        if getattr(obj, "origins", None):
+            out.origins = obj.origins
         for k, v in obj.items():
             out[k] = _interpolate(v, pl, problems, obj, k)
         return out
@@ -311,6 +315,10 @@ def _check(pl: Pipeline, reg: Registry, live: bool = False) -> _Checked:
 
     def problem(msg: str, container: Any = None, key: Any = None, value: bool = False,
                 fix: str | None = None, field: str | None = None) -> None:
+        origin = (getattr(container, "origins", None) or {}).get(key)
+        if origin is not None:  # the value came from the command line
+            problems.append(Problem(msg, file=f"--set {origin}", fix=fix, field=field))
+            return
         line, col = mark_of(container, key, value) if container is not None else (None, None)
         problems.append(Problem(msg, file=file, line=line, col=col, fix=fix, field=field))
 
