@@ -293,7 +293,8 @@ def check_output_path(path: PathLike, inputs: Iterable[PathLike] = ()) -> Path:
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.exists():
         raise InputError(f"cannot write the output: the folder {parent} does not exist",
-                         file=str(p), fix=f"create it first (mkdir -p {shlex.quote(str(parent))}) or {fix_dir}")
+                         file=str(p),
+                         fix=f"create it first (mkdir -p {shlex.quote(str(parent))}) or {fix_dir}")
     if not parent.is_dir():
         raise InputError(f"cannot write the output: {parent} is not a folder", file=str(p),
                          fix=fix_dir)

@@ -170,7 +170,7 @@ class Kernel:
         try:
             return self._dispatcher(*args, **kwargs)
         except Exception as exc:  # a compilation for new types whose cache file failed
-            if not _without_cache_after(exc, self):
+            if not _without_cache_after(exc):
                 raise
             return self._dispatcher(*args, **kwargs)
 
@@ -193,7 +193,7 @@ class Kernel:
                     try:
                         d.compile(args)
                     except Exception as exc:  # the cache file could not be written
-                        if not _without_cache_after(exc, self):
+                        if not _without_cache_after(exc):
                             raise
                         d.compile(args)  # compiled again, kept in memory only
                 if self.strict and self.signatures:
@@ -216,7 +216,7 @@ def _cache_write_error(exc: BaseException | None) -> OSError | None:
     return None
 
 
-def _without_cache_after(exc: BaseException, kernel: "Kernel") -> bool:
+def _without_cache_after(exc: BaseException) -> bool:
     """After a failed write of numba's cache: turn the cache off for every kernel of this
     process (compiled code stays in memory), say so once on stderr, and return True; False
     when ``exc`` is not such a failure."""
